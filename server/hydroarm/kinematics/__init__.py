@@ -1,0 +1,1 @@
+"""Pure, vectorised kinematics: DH chains, rotations, closed-form IK."""

@@ -1,0 +1,185 @@
+"""Robot descriptions as data: read a model file (TOML) into plain, validated values.
+
+The files in ``hydroarm/models/`` are meant to be copied: one per arm, with its DH table
+and convention, tool, joint names, limits and speed limits, and the actuator of every joint with
+its geometry, stroke and speed. Angles in model files are in degrees (people read them);
+everything returned here is in SI units and radians.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .actuation import LinkageCylinder, RotaryActuator, RpyWristCylinders
+
+MODELS_DIR = Path(__file__).with_name("models")
+
+
+class ModelError(ValueError):
+    """A model file that is missing a field, has a wrong value, or describes an impossible arm."""
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """Everything a model file says, in SI units and radians."""
+
+    id: str
+    name: str
+    source: str
+    convention: str
+    ik_family: str
+    dh: np.ndarray  # (dof, 4): a, alpha, d, theta_offset
+    tool: np.ndarray  # (4, 4)
+    joint_names: tuple[str, ...]
+    joint_limits: np.ndarray  # (dof, 2) rad
+    home: np.ndarray  # (dof,) rad, the configuration the arm starts in
+    max_velocity: np.ndarray  # (dof,) rad/s
+    max_acceleration: np.ndarray  # (dof,) rad/s^2
+    max_jerk: np.ndarray  # (dof,) rad/s^3
+    continuous: np.ndarray  # (dof,) bool
+    actuators: tuple  # RotaryActuator | LinkageCylinder | RpyWristCylinders
+    path: Path
+
+
+def _req(table: dict, key: str, where: str):
+    if key not in table:
+        raise ModelError(f"{where}: missing '{key}'")
+    return table[key]
+
+
+def _num(table: dict, key: str, where: str, default: float | None = None) -> float:
+    if key not in table and default is not None:
+        return float(default)
+    value = _req(table, key, where)
+    if not isinstance(value, int | float) or not math.isfinite(value):
+        raise ModelError(f"{where}: '{key}' must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _pos(table: dict, key: str, where: str, default: float | None = None) -> float:
+    value = _num(table, key, where, default)
+    if value <= 0:
+        raise ModelError(f"{where}: '{key}' must be positive, got {value}")
+    return value
+
+
+def resolve_model_path(name_or_path: str | Path) -> Path:
+    """A built-in model id (``"hrm7"``, ``"hydm6"``) or a path to a model file."""
+    candidate = MODELS_DIR / f"{name_or_path}.toml"
+    if isinstance(name_or_path, str) and "/" not in name_or_path and candidate.exists():
+        return candidate
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    builtin = sorted(p.stem for p in MODELS_DIR.glob("*.toml"))
+    raise ModelError(f"no robot model {str(name_or_path)!r}: use one of {builtin} or a file path")
+
+
+def read_model(name_or_path: str | Path) -> RobotModel:
+    """Parse and check a model file."""
+    path = resolve_model_path(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"{path}: not valid TOML: {exc}") from exc
+
+    robot = _req(data, "robot", str(path))
+    convention = _req(robot, "convention", "[robot]")
+    if convention not in ("standard", "modified"):
+        raise ModelError(f"[robot] convention must be 'standard' or 'modified', got {convention!r}")
+    joints = _req(data, "joints", str(path))
+    if not joints:
+        raise ModelError(f"{path}: no [[joints]]")
+
+    dh, limits, vel, acc, jerk, names, continuous, actuators = [], [], [], [], [], [], [], []
+    home = []
+    wrist_joints: dict[str, int] = {}
+    for i, joint in enumerate(joints):
+        where = f"joint {i + 1} ({joint.get('name', '?')})"
+        names.append(str(_req(joint, "name", where)))
+        dh.append([
+            _num(joint, "a", where, 0.0),
+            math.radians(_num(joint, "alpha_deg", where, 0.0)),
+            _num(joint, "d", where, 0.0),
+            math.radians(_num(joint, "offset_deg", where, 0.0)),
+        ])
+        lo, hi = (math.radians(v) for v in _req(joint, "limits_deg", where))
+        if not lo < hi:
+            raise ModelError(f"{where}: limits_deg must be [lower, upper] with lower < upper")
+        limits.append([lo, hi])
+        home.append(math.radians(_num(joint, "home_deg", where, 0.0)))
+        if not lo <= home[-1] <= hi:
+            raise ModelError(f"{where}: home_deg is outside limits_deg")
+        vel.append(math.radians(_pos(joint, "max_speed_deg_s", where)))
+        acc.append(math.radians(_pos(joint, "max_accel_deg_s2", where, 4 * math.degrees(vel[-1]))))
+        jerk.append(math.radians(_pos(joint, "max_jerk_deg_s3", where, 8 * math.degrees(acc[-1]))))
+        act = _req(joint, "actuator", where)
+        kind = _req(act, "kind", where + " actuator")
+        continuous.append(bool(joint.get("continuous", False)))
+        if kind == "rotary":
+            ratio = _num(act, "ratio", where, 1.0)
+            actuators.append(RotaryActuator(
+                name=str(_req(act, "name", where)), joint=i, ratio=ratio,
+                max_speed=math.radians(_pos(act, "max_speed_deg_s", where)),
+                limits=tuple(sorted((ratio * lo, ratio * hi))), continuous=continuous[-1]))
+        elif kind == "linkage_cylinder":
+            cyl = LinkageCylinder(
+                name=str(_req(act, "name", where)), joint=i,
+                r_base=_pos(act, "r_base", where), r_link=_pos(act, "r_link", where),
+                phi0=math.radians(_num(act, "phi0_deg", where)),
+                retracted_length=_pos(act, "retracted_length", where),
+                stroke=_pos(act, "stroke", where), max_speed=_pos(act, "max_speed", where))
+            _check_linkage(cyl, lo, hi, where)
+            actuators.append(cyl)
+        elif kind in ("rpy_wrist_pitch", "rpy_wrist_yaw"):
+            wrist_joints[kind] = i
+        else:
+            raise ModelError(f"{where}: unknown actuator kind {kind!r}")
+
+    if wrist_joints:
+        if set(wrist_joints) != {"rpy_wrist_pitch", "rpy_wrist_yaw"}:
+            raise ModelError("an RPY wrist needs one rpy_wrist_pitch and one rpy_wrist_yaw joint")
+        w = _req(data, "wrist", str(path))
+        wrist = RpyWristCylinders(
+            names=(str(_req(w, "pitch_name", "[wrist]")), str(_req(w, "yaw_name", "[wrist]"))),
+            pitch_joint=wrist_joints["rpy_wrist_pitch"], yaw_joint=wrist_joints["rpy_wrist_yaw"],
+            **{k: _num(w, k, "[wrist]") for k in ("x_A", "y_A", "z_A", "z_B", "x_C", "z_C")},
+            **{k: _pos(w, k, "[wrist]") for k in ("b", "d", "l0p", "l0y", "stroke_pitch",
+                                                  "stroke_yaw", "max_speed_pitch",
+                                                  "max_speed_yaw")})
+        actuators.insert(min(wrist.joints), wrist)
+
+    tool = np.eye(4)
+    tool_table = data.get("tool", {})
+    tool[:3, 3] = np.asarray(tool_table.get("translation", [0.0, 0.0, 0.0]), dtype=float)
+    if not np.all(np.isfinite(tool)):
+        raise ModelError("[tool] translation must be finite")
+
+    return RobotModel(
+        id=str(robot.get("id", path.stem)), name=str(robot.get("name", path.stem)),
+        source=str(robot.get("source", "")), convention=convention,
+        ik_family=str(_req(robot, "ik", "[robot]")), dh=np.array(dh), tool=tool,
+        joint_names=tuple(names), joint_limits=np.array(limits), home=np.array(home),
+        max_velocity=np.array(vel),
+        max_acceleration=np.array(acc), max_jerk=np.array(jerk),
+        continuous=np.array(continuous), actuators=tuple(actuators), path=path)
+
+
+def _check_linkage(cyl: LinkageCylinder, lo: float, hi: float, where: str) -> None:
+    """The joint range must keep the linkage off its dead points and inside the stroke."""
+    margin = math.radians(5.0)
+    if not (margin <= lo + cyl.phi0 and hi + cyl.phi0 <= math.pi - margin):
+        raise ModelError(
+            f"{where}: linkage angle phi = q + phi0 spans "
+            f"[{math.degrees(lo + cyl.phi0):.1f}, {math.degrees(hi + cyl.phi0):.1f}] deg; it must "
+            "stay 5 deg clear of the dead points 0 and 180 deg")
+    ends = cyl.length(np.array([lo, hi])) - cyl.retracted_length
+    if ends.min() < -1e-9 or ends.max() > cyl.stroke + 1e-9:
+        raise ModelError(
+            f"{where}: the joint range needs strokes [{ends.min():.4f}, {ends.max():.4f}] m, "
+            f"outside the cylinder's [0, {cyl.stroke}] m")
