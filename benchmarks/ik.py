@@ -34,6 +34,7 @@ from importlib import metadata
 from typing import Any
 
 import numpy as np
+
 from hydroarm import Robot, load_robot
 
 ARMS = ("hydm6", "hrm7")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from conftest import random_configs
 from hydroarm import PoseError
 from hydroarm.kinematics.rotations import rotation_angle, zyz_to_matrix

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from hydroarm import ModelError, load_robot
 from hydroarm.model import MODELS_DIR
 

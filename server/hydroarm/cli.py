@@ -12,7 +12,7 @@ import numpy as np
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     from . import load_robot
-    from .plots import plot_wrist_limits, plot_workspace
+    from .plots import plot_workspace, plot_wrist_limits
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
