@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-.PHONY: run test bench plots
+.PHONY: run test bench plots screenshots system-deps
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -14,10 +14,15 @@ $(VENV)/.installed: pyproject.toml
 	touch $@
 
 run: $(VENV)/.installed
-	$(VENV)/bin/hydroarm plot --out out
-	$(VENV)/bin/hydroarm ik --robot hrm7 --joints 0 -0.5 0.5 1 0 0 0
+	$(VENV)/bin/hydroarm serve
 
-test: $(VENV)/.installed
+# The browser tests drive Debian's chromium (playwright's own browser download is not used).
+system-deps:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  echo "installing Debian's chromium for the browser tests"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; }
+
+test: $(VENV)/.installed system-deps
 	$(PY) -m ruff check .
 	$(PY) -m pytest
 
@@ -27,3 +32,6 @@ bench: $(VENV)/.installed
 
 plots: $(VENV)/.installed
 	$(VENV)/bin/hydroarm plot --out docs/img
+
+screenshots: $(VENV)/.installed system-deps
+	$(PY) scripts/screenshots.py --out docs/img

@@ -137,3 +137,25 @@ def test_continuous_joint_takes_the_short_way(hydm6):
 def test_bad_rate_is_refused(arm):
     with pytest.raises(ValueError, match="rate"):
         MotionGenerator(arm, 0.0, arm.home)
+
+
+def test_elbow_move_keeps_the_tool_exactly(hrm7):
+    """Self-motion: z4 from one end of the feasible interval to the other, tool fixed."""
+    from hydroarm.motion import ElbowMove
+
+    gen = MotionGenerator(hrm7, 200.0, hrm7.home)
+    T = hrm7.fk(hrm7.home)
+    z0 = hrm7.elbow(hrm7.home)
+    lo, hi = next(iv for iv in hrm7.elbow_range(T, include=(z0,)) if iv[0] <= z0 <= iv[1])
+    for z_target in (lo + 0.3 * (z0 - lo), hi - 0.3 * (hi - z0)):
+        move = ElbowMove(gen, T, gen.joints, z_target)
+        sps = []
+        while not move.done:
+            sps.append(gen.follow(move.step()))
+            assert len(sps) < 20_000
+        check_setpoints(hrm7, gen, sps)
+        Q = np.array([s.joints for s in sps])
+        assert np.allclose(hrm7.fk(Q), T, atol=1e-9)
+        assert np.isclose(hrm7.elbow(Q[-1]), z_target, atol=1e-9)
+        gen.set_target(move.q)
+        assert any(gen.step().at_target for _ in range(200))

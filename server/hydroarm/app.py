@@ -116,7 +116,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         url = f"http://{args.host}:{args.port}/"
         log.info("console: %s   REST docs: %sdocs   (ready in %.1f s)", url, url,
                  time.monotonic() - t0)
-        server.run()
+        try:
+            server.run()
+        except KeyboardInterrupt:  # uvicorn re-raises SIGINT after its graceful shutdown
+            pass
     finally:
         if console is not None:
             console.stop()

@@ -164,6 +164,35 @@ class MotionGenerator:
         if self.mode == ESTOP:
             self.reset(self._q)
 
+    def follow(self, q_next: np.ndarray) -> Setpoint:
+        """Take one tick to configuration q_next computed elsewhere (a self-motion path).
+
+        The caller keeps q_next within the limits this generator reports (``limits_here``);
+        the state (position, velocity, acceleration) stays consistent so that ordinary
+        tracking can take over at any tick.
+        """
+        if self.mode == ESTOP:
+            return self.step()
+        x = self.arm.actuators(np.asarray(q_next, dtype=float))
+        if np.any(x < self.lo - 1e-12) or np.any(x > self.hi + 1e-12):
+            raise ValueError("self-motion step outside the actuator bounds")
+        xd = (x - self._x) / self.dt
+        self._xdd = (xd - self._xd) / self.dt
+        self._x, self._xd = x, xd
+        self._target = x.copy()
+        self.mode = TRACK
+        q = self.arm.joints_from_actuators(x)
+        self._J = self.arm.actuator_jacobian(q)
+        self._q = q
+        self._set_input(target_velocity_mode=False)
+        qd = np.linalg.solve(self._J, xd)
+        return Setpoint(TRACK, q, qd, x.copy(), xd.copy(), False, False)
+
+    def limits_here(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Actuator speed, acceleration and jerk limits at the current configuration."""
+        self._update_limits()
+        return self._v_plain, self._a_plain, self._j_plain
+
     # -- the tick --------------------------------------------------------------------------
     def step(self) -> Setpoint:
         """Advance one tick and return the setpoint."""
@@ -271,7 +300,7 @@ class MotionGenerator:
         v_hi = np.minimum(v, self._brake_speed(room_hi, a, j))
         v_lo = np.minimum(v, self._brake_speed(room_lo, a, j))
         v_floor = 1e-6 * np.maximum(v, 1e-9)
-        self._v_plain = v
+        self._v_plain, self._a_plain, self._j_plain = v, a, j
         self._inp.max_velocity = np.maximum(v_hi, v_floor).tolist()
         self._inp.min_velocity = (-np.maximum(v_lo, v_floor)).tolist()
         self._inp.max_acceleration = a.tolist()
@@ -303,3 +332,70 @@ class MotionGenerator:
         with np.errstate(invalid="ignore"):
             v = a * (-t / 2 + np.sqrt(t * t / 4 + 2 * room / a))
         return np.where(np.isfinite(room), v, np.inf)
+
+
+class ElbowMove:
+    """Move the redundant arm's elbow height to z_target with the tool held exactly.
+
+    The path is the self-motion manifold of the fixed tool pose T, parametrised by z4: a
+    one-axis jerk-limited profile on z4 (ruckig), and every tick the IK solution at z4(t)
+    nearest the previous one. The z4 limits come from the actuator limits through dx/dz4,
+    evaluated every tick, so no actuator exceeds its speed. Between ticks the tool does not
+    move at all: each setpoint is an exact IK solution of T.
+    """
+
+    def __init__(self, gen: MotionGenerator, T: np.ndarray, q_start: np.ndarray,
+                 z_target: float):
+        self.gen = gen
+        self.arm = gen.arm
+        self.T = np.asarray(T, dtype=float)
+        self.q = np.asarray(q_start, dtype=float)
+        self.z_target = float(z_target)
+        self._otg = Ruckig(1, gen.dt)
+        self._inp = InputParameter(1)
+        self._out = OutputParameter(1)
+        self._inp.current_position = [float(self.arm.elbow(self.q))]
+        self._inp.current_velocity = [0.0]
+        self._inp.current_acceleration = [0.0]
+        self._inp.target_position = [self.z_target]
+        self.done = False
+
+    def _sensitivity(self, z: float) -> np.ndarray:
+        """|dx/dz4| by central differences along the manifold (actuator units per m)."""
+        h = 1e-4
+        sols = []
+        for zz in (z - h, z + h):
+            c = self.arm.solve_near(self.T, self.q, zz)
+            if not c.ok:
+                return np.full(self.gen.n, np.nan)
+            sols.append(self.arm.actuators(c.joints))
+        return np.abs(sols[1] - sols[0]) / (2 * h)
+
+    def step(self) -> np.ndarray:
+        """The next configuration; sets ``done`` when z4 has arrived."""
+        z = self._inp.current_position[0]
+        sens = self._sensitivity(z)
+        v, a, j = self.gen.limits_here()
+        if not np.all(np.isfinite(sens)):
+            raise ValueError("the elbow path left the feasible set")
+        with np.errstate(divide="ignore"):
+            vz = float(np.min(np.where(sens > 1e-9, 0.9 * v / sens, np.inf)))
+            az = float(np.min(np.where(sens > 1e-9, 0.5 * a / sens, np.inf)))
+            jz = float(np.min(np.where(sens > 1e-9, 0.5 * j / sens, np.inf)))
+        self._inp.max_velocity = [min(vz, 0.5)]
+        self._inp.max_acceleration = [min(az, 2.0)]
+        self._inp.max_jerk = [min(jz, 20.0)]
+        try:
+            res = self._otg.update(self._inp, self._out)
+        except RuckigError:
+            res = Result.Error
+        if res not in (Result.Working, Result.Finished):
+            raise ValueError("the elbow profile could not be computed")
+        z_next = self._out.new_position[0]
+        self._out.pass_to_input(self._inp)
+        choice = self.arm.solve_near(self.T, self.q, z_next)
+        if not choice.ok:
+            raise ValueError(f"no solution at z4 = {z_next:.4f} m: {choice.reason}")
+        self.q = choice.joints
+        self.done = res == Result.Finished
+        return self.q

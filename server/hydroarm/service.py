@@ -17,7 +17,7 @@ import numpy as np
 import zenoh
 
 from . import bus
-from .motion import ESTOP, HOLD, MotionGenerator, Setpoint
+from .motion import ESTOP, HOLD, ElbowMove, MotionGenerator, Setpoint
 from .robot import Robot
 
 log = logging.getLogger("hydroarm.service")
@@ -47,6 +47,7 @@ class ControlService:
         self._gen = MotionGenerator(arm, rate_hz, arm.home)
         self._target_q = arm.home.copy()
         self._target_pose: np.ndarray | None = None
+        self._elbow_move: ElbowMove | None = None
         self._seq = 0
         self._last: tuple[int, int, Setpoint] | None = None
         self._feedback: dict | None = None
@@ -127,9 +128,14 @@ class ControlService:
         Refused (nothing changes) when out of reach, when it needs a branch change, on
         e-stop, or while the controller is offline.
         """
+        T = np.asarray(T, dtype=float)
         with self._lock:
             reason = self._refuse_reason()
             q_ref = self._target_q.copy()
+            settled = self._last is not None and self._last[2].at_target
+        if reason is None and elbow is not None and self.arm.redundant and settled and \
+                self._same_pose(T, self.arm.fk(q_ref)):
+            return self._start_elbow_move(T, q_ref, float(elbow))
         if reason is None:
             choice = self.arm.solve_near(T, q_ref, elbow)
             reason = choice.reason
@@ -139,10 +145,37 @@ class ControlService:
             reason = self._refuse_reason()  # may have changed while solving
             if reason is not None:
                 return self._refused(reason)
+            self._elbow_move = None
             aimed = self._gen.set_target(choice.joints)
             self._target_q = choice.joints
-            self._target_pose = np.asarray(T, dtype=float)
+            self._target_pose = T
         return TargetResult(True, aimed, self._elbow_of(choice.joints))
+
+    @staticmethod
+    def _same_pose(A: np.ndarray, B: np.ndarray) -> bool:
+        return bool(np.abs(A - B).max() < 1e-6)
+
+    def _start_elbow_move(self, T: np.ndarray, q_ref: np.ndarray, z: float) -> TargetResult:
+        """Elbow only, tool held: follow the self-motion manifold to z (see ElbowMove)."""
+        z_now = float(self.arm.elbow(q_ref))
+        intervals = self.arm.elbow_range(T, samples=241, include=(z_now, z))
+        here = [iv for iv in intervals if iv[0] - 1e-9 <= z_now <= iv[1] + 1e-9]
+        if not here or not here[0][0] - 1e-9 <= z <= here[0][1] + 1e-9:
+            span = f" (reachable from here: [{here[0][0]:.3f}, {here[0][1]:.3f}] m)" if here \
+                else ""
+            return self._refused(f"elbow height {z:.3f} m can't be reached with the tool "
+                                 f"held{span}")
+        end = self.arm.solve_near(T, q_ref, z)
+        if not end.ok:
+            return self._refused(end.reason)
+        with self._lock:
+            reason = self._refuse_reason()
+            if reason is not None:
+                return self._refused(reason)
+            self._elbow_move = ElbowMove(self._gen, T, self._gen.joints, z)
+            self._target_q = end.joints
+            self._target_pose = T
+        return TargetResult(True, end.joints, z)
 
     def set_target_joints(self, q: np.ndarray) -> TargetResult:
         """Move to joints q (rad), which must be inside every joint and stroke limit."""
@@ -155,6 +188,7 @@ class ControlService:
             reason = self._refuse_reason()
             if reason is not None:
                 return self._refused(reason)
+            self._elbow_move = None
             aimed = self._gen.set_target(q)
             self._target_q = q.copy()
             self._target_pose = self.arm.fk(q)
@@ -163,6 +197,7 @@ class ControlService:
     def hold(self, reason: str = "hold requested") -> None:
         """Stop smoothly where the arm is (e.g. the operator's browser went away)."""
         with self._lock:
+            self._elbow_move = None
             self._gen.hold()
             self._target_q = self._gen.joints.copy()
         log.info("holding: %s", reason)
@@ -171,6 +206,7 @@ class ControlService:
         """Latch the e-stop: the stream freezes at once; tell every peer."""
         with self._lock:
             first = not self._estop["active"]
+            self._elbow_move = None
             self._gen.estop()
             if first:
                 self._estop = {"active": True, "reason": reason, "source": source or self.name,
@@ -311,6 +347,7 @@ class ControlService:
             self._resync = False
         else:
             log.warning("controller OFFLINE (%s): holding", why)
+            self._elbow_move = None
             self._gen.hold()
             self._target_q = self._gen.joints.copy()
             self._resync = True
@@ -363,13 +400,32 @@ class ControlService:
                     del self._rate_window[0]
                 if self._online and now - self._feedback_t > self.controller_timeout_s:
                     self._set_online(False, f"no state for {self.controller_timeout_s} s")
-                sp = self._gen.step()
+                sp = self._next_setpoint()
             if self._estop["active"] and now - last_estop_pub > 1.0:
                 self._publish_estop()
                 last_estop_pub = now
             next_t += dt
             if time.perf_counter() - next_t > 5 * dt:  # fell far behind: do not burst
                 next_t = time.perf_counter()
+
+
+    def _next_setpoint(self) -> Setpoint:
+        """One tick: the elbow move if one runs (lock held), else ordinary tracking."""
+        move = self._elbow_move
+        if move is None:
+            return self._gen.step()
+        try:
+            sp = self._gen.follow(move.step())
+        except ValueError as exc:
+            log.warning("elbow move stopped: %s", exc)
+            self._elbow_move = None
+            self._gen.hold()
+            self._target_q = self._gen.joints.copy()
+            return self._gen.step()
+        if move.done:
+            self._elbow_move = None
+            self._gen.set_target(move.q)
+        return sp
 
 
 def _sleep_until(t: float) -> None:

@@ -1,0 +1,137 @@
+"""`hydroarm serve` and `hydroarm sim` as a user runs them: separate processes, real ports."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from conftest import Recorder, free_port
+
+EXE = str(Path(sys.executable).with_name("hydroarm"))
+
+
+def spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([EXE, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def wait_online(url: str, timeout: float) -> float:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        try:
+            if httpx.get(f"{url}/healthz", timeout=0.5).json()["controller_online"]:
+                return time.monotonic() - t0
+        except (httpx.HTTPError, ValueError):
+            pass
+        time.sleep(0.02)
+    raise AssertionError("service did not come up")
+
+
+def stop(proc: subprocess.Popen) -> str:
+    proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        raise AssertionError("did not stop on SIGINT:\n" + out) from None
+    assert proc.returncode == 0, out
+    return out
+
+
+@pytest.mark.parametrize("console", [False, True])
+def test_serve_starts_fast_and_stops_with_a_hold(console):
+    http, zport = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    args = ["serve", "--port", str(http), "--zenoh-listen", endpoint, "--rate", "100",
+            "--viser-port", str(free_port())]
+    if not console:
+        args.append("--no-console")
+    t0 = time.monotonic()
+    proc = spawn(*args)
+    rec = None
+    try:
+        wait_online(f"http://127.0.0.1:{http}", 15)
+        startup = time.monotonic() - t0
+        rec = Recorder("hrm7", endpoint)
+        time.sleep(0.5)
+        q = np.array(httpx.get(f"http://127.0.0.1:{http}/api/robot").json()["home"])
+        q[0] += 0.2
+        r = httpx.post(f"http://127.0.0.1:{http}/api/target", json={"joints": q.tolist()})
+        assert r.status_code == 200
+        time.sleep(0.3)  # stop while moving
+        out = stop(proc)
+        time.sleep(0.3)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        if rec is not None:
+            rec.close()
+    assert startup < 3.0, f"startup took {startup:.2f} s"
+    assert "console: http://127.0.0.1:" in out and endpoint in out
+    last = rec.joints[-1]
+    assert last["mode"] == "hold" and max(map(abs, last["velocity"])) < 1e-9
+    assert ("hydroarm/hrm7/alive/dashboard", "SampleKind.DELETE") in rec.alive
+    assert "stream stopped with a hold" in out
+
+
+def test_serve_no_sim_with_a_separate_sim_process():
+    http, zport = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    serve = spawn("serve", "--robot", "hydm6", "--no-sim", "--no-console", "--port", str(http),
+                  "--zenoh-listen", endpoint)
+    sim = None
+    try:
+        time.sleep(1.0)
+        h = httpx.get(f"http://127.0.0.1:{http}/healthz", timeout=5).json()
+        assert h["controller_online"] is False
+        r = httpx.post(f"http://127.0.0.1:{http}/api/target", json={"joints": [0] * 6})
+        assert r.status_code == 409
+        sim = spawn("sim", "--robot", "hydm6", "--zenoh-connect", endpoint)
+        wait_online(f"http://127.0.0.1:{http}", 10)
+        home = httpx.get(f"http://127.0.0.1:{http}/api/robot").json()["home"]
+        q = list(home)
+        q[0] += 0.1
+        r = httpx.post(f"http://127.0.0.1:{http}/api/target", json={"joints": q})
+        assert r.status_code == 200, r.text
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            fb = httpx.get(f"http://127.0.0.1:{http}/api/state").json()["feedback"]
+            if abs(fb["joints"]["position"][0] - q[0]) < 1e-3:
+                break
+            time.sleep(0.05)
+        else:
+            raise AssertionError("the separate sim did not follow")
+        stop(sim)
+        sim = None
+        deadline = time.monotonic() + 5
+        while httpx.get(f"http://127.0.0.1:{http}/healthz").json()["controller_online"]:
+            assert time.monotonic() < deadline, "controller loss not noticed"
+            time.sleep(0.05)
+    finally:
+        for p in (sim, serve):
+            if p is not None and p.poll() is None:
+                stop(p)
+
+
+def test_serve_refuses_a_busy_zenoh_port():
+    zport = free_port()
+    first = spawn("serve", "--no-console", "--port", str(free_port()), "--zenoh-listen",
+                  f"tcp/127.0.0.1:{zport}")
+    try:
+        time.sleep(1.5)
+        second = subprocess.run([EXE, "serve", "--no-console", "--port", str(free_port()),
+                                 "--zenoh-listen", f"tcp/127.0.0.1:{zport}"],
+                                capture_output=True, text=True, timeout=20)
+        assert second.returncode == 1
+        assert "Zenoh" in second.stdout + second.stderr
+    finally:
+        stop(first)
