@@ -87,7 +87,7 @@ def arm_pixels(png: bytes) -> int:
 
 
 def test_page_loads_and_renders_the_arm(page, stack):
-    pg, frame = page
+    pg, _frame = page
     pg.get_by_text("controller online").wait_for(timeout=10_000)
     assert pg.locator("#estop").is_visible()
     deadline = time.monotonic() + 40
@@ -101,7 +101,7 @@ def test_page_loads_and_renders_the_arm(page, stack):
 
 
 def test_jog_changes_the_setpoints(page, stack):
-    pg, frame = page
+    _pg, frame = page
     take_control(frame)
     frame.get_by_role("button", name="Joints").click()
     stack.rec.clear()
@@ -119,14 +119,14 @@ def test_jog_changes_the_setpoints(page, stack):
 
 
 def test_elbow_slider_moves_the_elbow_not_the_tool(page, stack):
-    pg, frame = page
+    _pg, frame = page
     arm = stack.arm
     take_control(frame)
     stack.wait(lambda: stack.service.snapshot()["setpoint"]["at_target"], 20, "rest")
     q = stack.service.target_joints()
     T = arm.fk(q)
     z0 = arm.elbow(q)
-    lo, hi = next(iv for iv in arm.elbow_range(T, include=(z0,)) if iv[0] <= z0 <= iv[1])
+    _lo, hi = next(iv for iv in arm.elbow_range(T, include=(z0,)) if iv[0] <= z0 <= iv[1])
     z_target = round(z0 + 0.6 * (hi - z0), 3)
     stack.rec.clear()
     set_slider(frame, "Elbow z4 (m)", z_target)
@@ -140,7 +140,7 @@ def test_elbow_slider_moves_the_elbow_not_the_tool(page, stack):
 
 
 def test_estop_from_the_page_latches_the_stream(page, stack):
-    pg, frame = page
+    pg, _frame = page
     pg.locator("#estop").click()
     stack.wait(lambda: stack.service.estop_active, 5, "the e-stop to latch")
     time.sleep(0.3)
@@ -156,7 +156,7 @@ def test_estop_from_the_page_latches_the_stream(page, stack):
 
 
 def test_a_second_client_cannot_command(page, browser, stack):
-    pg, frame = page
+    _pg, frame = page
     take_control(frame)
     ctx2 = browser.new_context(viewport={"width": 1400, "height": 900})
     try:

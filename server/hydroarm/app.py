@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import signal
 import threading
@@ -116,10 +117,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         url = f"http://{args.host}:{args.port}/"
         log.info("console: %s   REST docs: %sdocs   (ready in %.1f s)", url, url,
                  time.monotonic() - t0)
-        try:
+        with contextlib.suppress(KeyboardInterrupt):  # uvicorn re-raises SIGINT after shutdown
             server.run()
-        except KeyboardInterrupt:  # uvicorn re-raises SIGINT after its graceful shutdown
-            pass
     finally:
         if console is not None:
             console.stop()
