@@ -293,3 +293,27 @@ def test_ik_batch_of_thousands(stack):
     r = stack.http.post("/api/ik/batch", json=body)
     assert r.status_code == 200
     assert sum(r.json()["reachable"]) >= 0.97 * len(Q)
+
+
+def test_elbow_only_target_holds_the_tool(stack7):
+    """The same pose with a new elbow height: the elbow moves, the tool doesn't (hrm7)."""
+    stack = stack7
+    arm = stack.arm
+    stack.http.post("/api/target", json={"joints": arm.home.tolist()})
+    wait_settled(stack)
+    T = arm.fk(arm.home)
+    z0 = arm.elbow(arm.home)
+    lo, hi = next(iv for iv in arm.elbow_range(T, include=(z0,)) if iv[0] <= z0 <= iv[1])
+    stack.rec.clear()
+    r = stack.http.post("/api/target", json={"pose": {"matrix": T.tolist()},
+                                              "elbow": lo + 0.2 * (z0 - lo)})
+    assert r.status_code == 200, r.text
+    wait_settled(stack)
+    joints, actuators = stack.rec.snapshot()
+    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz)
+    Q = np.array([m["position"] for m in joints])
+    assert np.ptp(arm.elbow(Q)) > 0.5 * (z0 - lo) * 0.8
+    assert np.abs(arm.fk(Q) - T).max() < 1e-9
+    # an elbow height the pose can't have with the tool held is refused
+    r = stack.http.post("/api/target", json={"pose": {"matrix": T.tolist()}, "elbow": hi + 0.3})
+    assert r.status_code == 409 and "elbow" in r.json()["reason"]

@@ -103,6 +103,7 @@ class Console:
         self._history: deque = deque(maxlen=300)
         self._shown_cmd: np.ndarray | None = None
         self._shown_meas: np.ndarray | None = None
+        self._synced_target: np.ndarray | None = None
         self._client_notes: dict[int, viser.GuiMarkdownHandle] = {}
         self._intervals: list[tuple[float, float]] = []
         self._intervals_for: np.ndarray | None = None
@@ -479,6 +480,10 @@ class Console:
         self._history.append((t, x_cmd, x_meas))
         self.stats["frames"] += 1
         if k % 3 == 0:
+            target = svc.target_joints()
+            if self._synced_target is None or np.abs(target - self._synced_target).max() > 1e-9:
+                self._synced_target = target  # a target from REST or elsewhere: show it
+                self._sync_inputs()
             self._update_status(last, fb, x_cmd)
             self._update_charts(q_cmd, q_meas)
         if k % 10 == 0:

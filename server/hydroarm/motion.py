@@ -359,6 +359,9 @@ class ElbowMove:
         self._inp.current_acceleration = [0.0]
         self._inp.target_position = [self.z_target]
         self.done = False
+        self._ticks = 0
+        self._refresh = max(1, round(0.02 / gen.dt))  # path look-ahead every 20 ms
+        self._sens_ahead = np.zeros(gen.n)
 
     def _sensitivity(self, z: float) -> np.ndarray:
         """|dx/dz4| by central differences along the manifold (actuator units per m)."""
@@ -371,10 +374,19 @@ class ElbowMove:
             sols.append(self.arm.actuators(c.joints))
         return np.abs(sols[1] - sols[0]) / (2 * h)
 
+    def _path_sensitivity(self, z: float) -> np.ndarray:
+        """The largest |dx/dz4| between here and the target: the speed must suit the worst
+        stretch ahead (it grows without bound toward a fold of the z4 parametrisation)."""
+        pts = np.linspace(z, self.z_target, 6)
+        return np.max([self._sensitivity(p) for p in pts], axis=0)
+
     def step(self) -> np.ndarray:
         """The next configuration; sets ``done`` when z4 has arrived."""
         z = self._inp.current_position[0]
-        sens = self._sensitivity(z)
+        if self._ticks % self._refresh == 0:
+            self._sens_ahead = self._path_sensitivity(z)
+        self._ticks += 1
+        sens = np.maximum(self._sensitivity(z), self._sens_ahead)
         v, a, j = self.gen.limits_here()
         if not np.all(np.isfinite(sens)):
             raise ValueError("the elbow path left the feasible set")

@@ -256,7 +256,7 @@ class ControlService:
         with self._lock:
             last, fb, estop = self._last, self._feedback, dict(self._estop)
             target_q = self._target_q.copy()
-            aimed = self._gen.target_joints
+            aimed = target_q if self._elbow_move is not None else self._gen.target_joints
             stats = dict(self._stats)
             window = list(self._rate_window)
         setpoint = None
@@ -417,14 +417,17 @@ class ControlService:
         try:
             sp = self._gen.follow(move.step())
         except ValueError as exc:
+            # Stop on the manifold (a braking stop in actuator space would move the tool).
             log.warning("elbow move stopped: %s", exc)
-            self._elbow_move = None
-            self._gen.hold()
-            self._target_q = self._gen.joints.copy()
-            return self._gen.step()
+            move.done = True
+            self._target_q = move.q.copy()
+            sp = None
         if move.done:
             self._elbow_move = None
+            self._gen.reset(move.q)  # at rest where the path ended (residual speed ~1e-6)
             self._gen.set_target(move.q)
+            if sp is None:
+                sp = self._gen.step()
         return sp
 
 

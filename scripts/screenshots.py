@@ -1,0 +1,102 @@
+"""Screenshots of the operator console for the README: both arms, in headless Chromium.
+
+    python scripts/screenshots.py --out docs/img
+
+Starts `hydroarm serve` for each arm on free loopback ports, opens the console page, takes
+control, moves the arm a little so the commanded arm and the measured ghost differ, and saves
+one PNG per arm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+from playwright.sync_api import sync_playwright
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def shoot(robot: str, out: Path) -> Path:
+    http = free_port()
+    exe = str(Path(sys.executable).with_name("hydroarm"))
+    proc = subprocess.Popen([exe, "serve", "--robot", robot, "--port", str(http),
+                             "--viser-port", str(free_port()), "--zenoh-listen",
+                             f"tcp/127.0.0.1:{free_port()}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{http}"
+    try:
+        for _ in range(200):
+            try:
+                if httpx.get(f"{url}/healthz", timeout=0.5).json()["controller_online"]:
+                    break
+            except (httpx.HTTPError, ValueError):
+                pass
+            time.sleep(0.05)
+        home = httpx.get(f"{url}/api/robot").json()["home"]
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1500, "height": 900})
+            page.goto(url + "/")
+            frame = page.frame_locator("#viewer")
+            frame.get_by_role("button", name="Take control").click(timeout=30_000)
+            # a move in progress: the solid commanded arm leads the translucent measured ghost
+            time.sleep(6.0)  # first frames through SwiftShader are slow
+            close = frame.locator(".mantine-Notification-closeButton")
+            if close.count():
+                close.first.click()
+            q = list(home)
+            q[0] += 0.35
+            q[1] += 0.15
+            for target in (q, home):
+                r = httpx.post(f"{url}/api/target", json={"joints": target})
+                r.raise_for_status()
+                time.sleep(3.0)
+            q[0] -= 0.7
+            httpx.post(f"{url}/api/target", json={"joints": q}).raise_for_status()
+            time.sleep(0.6)
+            path = out / f"console_{robot}.png"
+            page.screenshot(path=str(path))
+            browser.close()
+        return path
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="docs/img")
+    ap.add_argument("--robots", nargs="+", default=["hrm7", "hydm6"])
+    args = ap.parse_args()
+    if not os.path.exists(CHROMIUM):
+        print("chromium not found: `make system-deps` installs Debian's", file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for robot in args.robots:
+        print(shoot(robot, out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,313 @@
+"""The 3D console's gizmo: a real mouse drag in headless Chromium, and its rules on the server.
+
+The browser test projects a point of the gizmo's translate arrows through the operator's own
+camera (as the server reads it from the client), drags it with Playwright's mouse, and checks
+the result where it matters: in the setpoints a real Zenoh subscriber receives.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+
+from conftest import Stack
+from hydroarm.kinematics.rotations import quat_to_matrix
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync"]
+GIZMO_SCALE = 0.3  # Console._build_scene: add_transform_controls(..., scale=0.3)
+RED, GREEN = (220, 40, 40), (60, 200, 90)
+DRAG_M = 0.05  # how far along the arrow each drag goes (m)
+
+
+@pytest.fixture(scope="module")
+def stack() -> Iterator[Stack]:
+    s = Stack("hrm7", rate_hz=100.0, console=True)
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    if not os.path.exists(CHROMIUM):
+        if os.environ.get("CI"):
+            pytest.fail("chromium is not installed (.ci/run installs Debian's chromium)")
+        pytest.skip("chromium not installed")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        yield b
+        b.close()
+
+
+# -- helpers -----------------------------------------------------------------------------------
+def at_rest(stack: Stack) -> bool:
+    """The last setpoint is at its target and not moving."""
+    sp = stack.service.snapshot()["setpoint"]
+    return bool(sp and sp["at_target"] and max(map(abs, sp["actuators"]["velocity"])) < 1e-9)
+
+
+def go_home(stack: Stack) -> None:
+    """Target home and wait until the arm rests there (and the gizmo with it)."""
+    assert stack.service.set_target_joints(stack.arm.home).accepted
+    stack.wait(lambda: at_rest(stack), 20, "the arm to rest at home")
+    stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo to sit at the target")
+
+
+def gizmo_pose(stack: Stack) -> np.ndarray:
+    """The gizmo's pose on the server, as a 4x4."""
+    g = stack.console.gizmo
+    T = np.eye(4)
+    T[:3, :3] = quat_to_matrix(np.asarray(g.wxyz, dtype=float))
+    T[:3, 3] = g.position
+    return T
+
+
+def gizmo_error(stack: Stack) -> float:
+    """Max-abs difference between the gizmo's pose and FK of the service's target."""
+    return float(np.abs(gizmo_pose(stack) - stack.arm.fk(stack.service.target_joints())).max())
+
+
+def translated(T: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """T moved by d (m, base frame), orientation kept."""
+    out = T.copy()
+    out[:3, 3] += d
+    return out
+
+
+def reachable(stack: Stack, T: np.ndarray) -> bool:
+    return stack.arm.solve_near(T, stack.service.target_joints()).ok
+
+
+@dataclass(frozen=True)
+class View:
+    """A client's camera as the server knows it, and where its canvas is on the page."""
+
+    R: np.ndarray  # camera to world; OpenCV convention: +z looks ahead, +y is down the image
+    position: np.ndarray
+    fov: float  # vertical, rad
+    width: int  # canvas, device pixels
+    height: int
+    box: dict[str, float]  # the iframe's bounding box on the page, CSS pixels
+
+    def project(self, p: np.ndarray) -> np.ndarray | None:
+        """Page coordinates (CSS px) of world point p; None if behind the camera."""
+        c = self.R.T @ (np.asarray(p, dtype=float) - self.position)
+        if c[2] <= 1e-3:
+            return None
+        f = 0.5 * self.height / np.tan(0.5 * self.fov)
+        u = 0.5 * self.width + f * c[0] / c[2]
+        v = 0.5 * self.height + f * c[1] / c[2]
+        s = self.box["width"] / self.width
+        return np.array([self.box["x"] + s * u, self.box["y"] + s * v])
+
+    def inside(self, xy: np.ndarray, margin: float = 20.0, right: float = 460.0) -> bool:
+        """On the canvas and clear of viser's control panel (floating on the right)."""
+        b = self.box
+        return bool(b["x"] + margin < xy[0] < b["x"] + b["width"] - right
+                    and b["y"] + margin < xy[1] < b["y"] + b["height"] - margin)
+
+
+def aim_camera(stack: Stack, client_id: int, target: np.ndarray, axes: np.ndarray,
+               distance: float = 1.0) -> None:
+    """Look at target from a direction at equal angles to the gizmo's three axes (from above)."""
+    cam = stack.console.server.get_clients()[client_id].camera
+    signs = [np.array([a, b, c]) for a in (1, -1) for b in (1, -1) for c in (1, -1)]
+    dirs = [axes @ s / np.sqrt(3) for s in signs]
+    d = max(dirs, key=lambda v: v[2])  # the one most from above
+    cam.up_direction = (0.0, 0.0, 1.0)
+    cam.position = target + distance * d
+    cam.look_at = target
+
+
+def read_view(stack: Stack, client_id: int, box: dict[str, float],
+              timeout: float = 10.0) -> View:
+    """The client's camera once it has stopped changing (the client echoes every move)."""
+    cam = stack.console.server.get_clients()[client_id].camera
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        time.sleep(0.25)
+        now = (tuple(np.round(cam.position, 6)), tuple(np.round(cam.wxyz, 6)),
+               cam.image_width, cam.image_height)
+        if now == last and cam.image_width > 0:
+            break
+        last = now
+    return View(quat_to_matrix(np.asarray(cam.wxyz, dtype=float)),
+                np.asarray(cam.position, dtype=float), float(cam.fov),
+                int(cam.image_width), int(cam.image_height), box)
+
+
+def mouse_drag(page: Any, p0: np.ndarray, p1: np.ndarray, steps: int = 12) -> None:
+    """Press at p0, move to p1 in small steps (slower than viser's 50 ms throttle), release."""
+    page.mouse.move(float(p0[0]), float(p0[1]))
+    time.sleep(0.15)  # let the gizmo see the hover
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        p = p0 + (p1 - p0) * k / steps
+        page.mouse.move(float(p[0]), float(p[1]))
+        time.sleep(0.04)
+    time.sleep(0.1)
+    page.mouse.up()
+
+
+# -- server side: the rules, no browser -------------------------------------------------------
+def test_gizmo_rules_on_the_server(stack):
+    console, service, arm = stack.console, stack.service, stack.arm
+    go_home(stack)
+    ok, _ = console.take_control(777)
+    assert ok and console.operator == 777
+    try:
+        T0 = arm.fk(service.target_joints())
+        T1, T2 = translated(T0, [0.0, 0.0, 0.02]), translated(T0, [0.0, 0.0, 0.04])
+        assert reachable(stack, T1) and reachable(stack, T2)
+        n0 = dict(console.stats)
+
+        assert console.gizmo_target(777, T0, "start")
+        assert console.gizmo_target(777, T1, "update")
+        assert np.abs(arm.fk(service.target_joints()) - T1).max() < 1e-6
+        stack.rec.clear()
+        assert console.gizmo_target(777, T2, "update")
+        q_good = service.target_joints()
+        assert np.abs(arm.fk(q_good) - T2).max() < 1e-6
+        assert console.target_marker.color == GREEN
+
+        # out of reach: refused, the target stays, the marker turns red
+        far = translated(T2, [5.0, 0.0, 0.0])
+        assert not console.gizmo_target(777, far, "update")
+        assert np.array_equal(service.target_joints(), q_good)
+        assert console.target_marker.color == RED
+        assert console.stats["gizmo_refused"] == n0["gizmo_refused"] + 1
+        # the drag ends out of reach: the gizmo snaps back to the last accepted pose
+        assert not console.gizmo_target(777, far, "end")
+        assert np.array_equal(service.target_joints(), q_good)
+        assert np.abs(gizmo_pose(stack) - T2).max() < 1e-6
+        assert console.target_marker.color == GREEN
+        assert np.allclose(console.target_marker.position, T2[:3, 3], atol=1e-6)
+        assert console.stats["gizmo_updates"] == n0["gizmo_updates"] + 4
+
+        # the arm follows to the last accepted pose, in the setpoints a subscriber sees
+        stack.wait(lambda: stack.rec.joints and np.abs(arm.fk(np.array(
+            stack.rec.joints[-1]["position"])) - T2).max() < 1e-6, 20, "the arm to arrive")
+        Q = np.array([m["position"] for m in stack.rec.joints])
+        z = arm.fk(Q)[:, 2, 3]
+        assert z[-1] - z[0] > 0.015 and all(m["mode"] == "track" for m in stack.rec.joints)
+
+        # another client's gizmo events change nothing and count nothing
+        n1 = dict(console.stats)
+        for phase in ("start", "update", "end"):
+            assert not console.gizmo_target(778, T0, phase)
+        assert not console.gizmo_target(None, T0, "update")
+        assert np.array_equal(service.target_joints(), q_good)
+        assert console.stats["gizmo_updates"] == n1["gizmo_updates"]
+        assert np.abs(gizmo_pose(stack) - T2).max() < 1e-6  # snapped back, not moved
+
+        # an accepted drag end leaves the gizmo at the new target (the UI loop re-places it)
+        assert console.gizmo_target(777, T1, "start")
+        assert console.gizmo_target(777, T1, "update")
+        assert console.gizmo_target(777, T1, "end")
+        stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo at the new target")
+    finally:
+        console.release_control(777)
+        go_home(stack)
+
+
+# -- in the browser: a real drag --------------------------------------------------------------
+def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
+    console, service, arm = stack.console, stack.service, stack.arm
+    go_home(stack)
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    attempts: list[str] = []
+    try:
+        pg = ctx.new_page()
+        pg.goto(stack.url + "/")
+        frame = pg.frame_locator("#viewer")
+        frame.get_by_role("button", name="Take control").click(timeout=30_000)
+        frame.get_by_text("You are the operator").wait_for(timeout=10_000)
+        client_id = console.operator
+        assert client_id is not None
+        box = pg.locator("#viewer").bounding_box()
+        assert box is not None
+
+        T_start = gizmo_pose(stack)
+        aim_camera(stack, client_id, T_start[:3, 3], T_start[:3, :3])
+        view = read_view(stack, client_id, box)
+        assert abs(view.width * box["height"] - view.height * box["width"]) < 2 * box["width"]
+
+        # candidates: a point on each translate arrow, the longest on screen first
+        cands = []
+        for axis in range(3):
+            a = T_start[:3, axis]
+            for frac in (0.85, 0.7, 0.95):
+                start = T_start[:3, 3] + frac * GIZMO_SCALE * a
+                sign = 1.0 if reachable(stack, translated(T_start, DRAG_M * a)) else -1.0
+                p0, p1 = view.project(start), view.project(start + sign * DRAG_M * a)
+                if p0 is None or p1 is None or not (view.inside(p0) and view.inside(p1)):
+                    continue
+                cands.append((float(np.linalg.norm(p1 - p0)), axis, frac, sign, p0, p1))
+        cands.sort(key=lambda c: -c[0])
+        assert cands, "no gizmo arrow is on the canvas"
+
+        done = None
+        for pixels, axis, frac, sign, p0, p1 in cands:
+            if pixels < 8:
+                continue
+            a = T_start[:3, axis]
+            n0, q0 = console.stats["gizmo_updates"], service.target_joints()
+            stack.rec.clear()
+            mouse_drag(pg, p0, p1)
+            time.sleep(0.5)
+            n = console.stats["gizmo_updates"] - n0
+            d = arm.fk(service.target_joints())[:3, 3] - T_start[:3, 3]
+            along = float(d @ a) * sign
+            attempts.append(f"axis {axis} at {frac:g}: {n} updates, moved {d.round(4)} "
+                            f"({along:.4f} m along the drag)")
+            if n > 0 and along > 0.5 * DRAG_M and np.linalg.norm(d - along * sign * a) \
+                    < 0.2 * along:
+                done = (axis, sign, n0, q0)
+                break
+            if n > 0:  # grabbed something else (a plane or a ring): start again from home
+                service.set_target_joints(arm.home)
+                stack.wait(lambda: at_rest(stack), 20, "the arm to rest at home")
+                stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo back home")
+        assert done is not None, "no drag moved the gizmo along its arrow:\n" + \
+            "\n".join(attempts)
+        axis, sign, n0, q0 = done
+        a = T_start[:3, axis]
+
+        # it reached the server and changed the target
+        assert console.stats["gizmo_updates"] > n0
+        q1 = service.target_joints()
+        assert not np.allclose(q1, q0)
+        T1 = arm.fk(q1)
+        assert np.abs(T1[:3, :3] - T_start[:3, :3]).max() < 1e-4  # a translation only
+
+        # the setpoints went there, along the dragged axis in the dragged direction
+        stack.wait(lambda: stack.rec.joints and np.abs(np.array(
+            stack.rec.joints[-1]["position"]) - q1).max() < 1e-6, 20, "the setpoints to arrive")
+        js = stack.rec.joints
+        assert all(m["mode"] == "track" for m in js[1:])
+        p_first = arm.fk(np.array(js[0]["position"]))[:3, 3]
+        p_last = arm.fk(np.array(js[-1]["position"]))[:3, 3]
+        moved = p_last - p_first
+        along = float(moved @ a) * sign
+        assert along > 0.5 * DRAG_M, (moved, a, sign)
+        assert np.linalg.norm(moved - along * sign * a) < 0.2 * along
+
+        # after the drag the gizmo sits at the new target
+        stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo at the new target")
+        assert np.allclose(console.target_marker.position, T1[:3, 3], atol=1e-3)
+        assert console.target_marker.color == GREEN
+    finally:
+        ctx.close()
+        stack.wait(lambda: console.operator is None, 10, "the operator to go")
+        go_home(stack)
