@@ -164,8 +164,12 @@ def run_case(url: str, case: Case, clients: int) -> dict[str, Any]:
     lat_ns: list[int] = []
     errors: list[str] = []
     bytes_in = [0]
-    start = threading.Barrier(clients + 1)
     t_start = [0.0]
+
+    def go() -> None:  # run by one thread as the barrier opens, before any call is taken
+        t_start[0] = time.perf_counter()
+
+    start = threading.Barrier(clients + 1, action=go)
     headers = {"content-type": "application/json"}
 
     def take() -> int | None:
@@ -206,7 +210,6 @@ def run_case(url: str, case: Case, clients: int) -> dict[str, Any]:
     for t in threads:
         t.start()
     start.wait()
-    t_start[0] = time.perf_counter()
     for t in threads:
         t.join()
     wall = time.perf_counter() - t_start[0]

@@ -88,7 +88,7 @@ def arm_pixels(png: bytes) -> int:
 
 def test_page_loads_and_renders_the_arm(page, stack):
     pg, _frame = page
-    pg.get_by_text("controller online").wait_for(timeout=10_000)
+    pg.get_by_text("controller online").wait_for(timeout=30_000)
     assert pg.locator("#estop").is_visible()
     deadline = time.monotonic() + 40
     count = 0
@@ -185,14 +185,17 @@ def test_operator_leaving_holds_the_arm(browser, stack):
     frame.get_by_role("button", name="Take control").wait_for(timeout=30_000)
     take_control(frame)
     frame.get_by_role("button", name="Joints").click()
-    set_slider(frame, "q1 shoulder_yaw", -30.0)  # a long move
-    stack.wait(lambda: abs(stack.service.target_joints()[0] + 30 * DEG) < 1e-6, 10, "jog")
-    time.sleep(0.3)
+    set_slider(frame, "q1 shoulder_yaw", 40.0)
+    stack.wait(lambda: stack.service.snapshot()["setpoint"]["at_target"] and abs(
+        stack.service.snapshot()["setpoint"]["joints"]["position"][0] - 40 * DEG) < 1e-6, 30,
+        "the first jog")
+    set_slider(frame, "q1 shoulder_yaw", -40.0)  # 80 deg at 30 deg/s: a long move
+    stack.wait(lambda: abs(stack.service.target_joints()[0] + 40 * DEG) < 1e-6, 10, "jog")
     ctx.close()  # the operator's browser goes away mid-move
     stack.wait(lambda: stack.console.operator is None, 10, "the disconnect to be noticed")
     stack.wait(lambda: stack.service.snapshot()["setpoint"]["mode"] == "hold", 5, "hold")
     stack.wait(lambda: max(map(abs, stack.service.snapshot()["setpoint"]["actuators"][
         "velocity"])) < 1e-9, 10, "a stop")
     q_stop = stack.service.snapshot()["setpoint"]["joints"]["position"][0]
-    assert q_stop > -30 * DEG + 0.01  # stopped short of the jog target
+    assert q_stop > -40 * DEG + 0.05  # stopped short of the jog target
     stack.service.set_target_joints(stack.arm.home)

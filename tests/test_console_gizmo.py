@@ -239,35 +239,47 @@ def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
         assert box is not None
 
         T_start = gizmo_pose(stack)
-        aim_camera(stack, client_id, T_start[:3, 3], T_start[:3, :3])
-        view = read_view(stack, client_id, box)
+        origin = T_start[:3, 3]
+
+        def look() -> View:  # (again: a drag that misses the gizmo orbits the camera)
+            aim_camera(stack, client_id, origin, T_start[:3, :3])
+            return read_view(stack, client_id, box)
+
+        view = look()
         assert abs(view.width * box["height"] - view.height * box["width"]) < 2 * box["width"]
+        # the drag's direction along each arrow: out, unless the pose there is out of reach
+        signs = [1.0 if reachable(stack, translated(T_start, DRAG_M * T_start[:3, i])) else -1.0
+                 for i in range(3)]
 
-        # candidates: a point on each translate arrow, the longest on screen first
-        cands = []
-        for axis in range(3):
-            a = T_start[:3, axis]
-            for frac in (0.85, 0.7, 0.95):
-                start = T_start[:3, 3] + frac * GIZMO_SCALE * a
-                sign = 1.0 if reachable(stack, translated(T_start, DRAG_M * a)) else -1.0
-                p0, p1 = view.project(start), view.project(start + sign * DRAG_M * a)
-                if p0 is None or p1 is None or not (view.inside(p0) and view.inside(p1)):
-                    continue
-                cands.append((float(np.linalg.norm(p1 - p0)), axis, frac, sign, p0, p1))
-        cands.sort(key=lambda c: -c[0])
-        assert cands, "no gizmo arrow is on the canvas"
+        def ends(v: View, axis: int, frac: float) -> tuple[np.ndarray, np.ndarray] | None:
+            """Where a drag of the arrow at frac of its length starts and ends on the page."""
+            start = origin + frac * GIZMO_SCALE * T_start[:3, axis]
+            p0 = v.project(start)
+            p1 = v.project(start + signs[axis] * DRAG_M * T_start[:3, axis])
+            if p0 is None or p1 is None or not (v.inside(p0) and v.inside(p1)):
+                return None
+            return p0, p1
 
+        def on_screen(axis: int) -> float:
+            e = ends(view, axis, 0.85)
+            return 0.0 if e is None else float(np.linalg.norm(e[1] - e[0]))
+
+        # candidates: points on each translate arrow, the longest arrow on screen first
+        axes = sorted((i for i in range(3) if on_screen(i) >= 8), key=on_screen, reverse=True)
+        assert axes, "no gizmo arrow is on the canvas"
         done = None
-        for pixels, axis, frac, sign, p0, p1 in cands:
-            if pixels < 8:
+        for axis, frac in ((i, f) for i in axes for f in (0.85, 0.7, 0.95)):
+            view = look()
+            e = ends(view, axis, frac)
+            if e is None:
                 continue
-            a = T_start[:3, axis]
+            a, sign = T_start[:3, axis], signs[axis]
             n0, q0 = console.stats["gizmo_updates"], service.target_joints()
             stack.rec.clear()
-            mouse_drag(pg, p0, p1)
+            mouse_drag(pg, *e)
             time.sleep(0.5)
             n = console.stats["gizmo_updates"] - n0
-            d = arm.fk(service.target_joints())[:3, 3] - T_start[:3, 3]
+            d = arm.fk(service.target_joints())[:3, 3] - origin
             along = float(d @ a) * sign
             attempts.append(f"axis {axis} at {frac:g}: {n} updates, moved {d.round(4)} "
                             f"({along:.4f} m along the drag)")
@@ -281,6 +293,7 @@ def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
                 stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo back home")
         assert done is not None, "no drag moved the gizmo along its arrow:\n" + \
             "\n".join(attempts)
+        print("gizmo drag attempts:", *attempts, sep="\n  ")  # shown by pytest -s
         axis, sign, n0, q0 = done
         a = T_start[:3, axis]
 

@@ -271,12 +271,11 @@ class Console:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         self._client_notes.pop(client.client_id, None)
-        with self._lock:
-            was_operator = self.operator == client.client_id
-            if was_operator:
-                self.operator = None
-        if was_operator:
+        if self.operator == client.client_id:
             self.service.hold("the operator's browser disconnected")
+            with self._lock:  # only now: nobody can command before the hold is in place
+                if self.operator == client.client_id:
+                    self.operator = None
             self._say("Operator disconnected: holding.")
         self._refresh_notes()
 

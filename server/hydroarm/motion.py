@@ -220,6 +220,8 @@ class MotionGenerator:
                 self._inp.current_position = x.tolist()
                 self._inp.current_velocity = xd.tolist()
                 self._inp.current_acceleration = xdd.tolist()
+        if self.mode == HOLD and np.all(np.abs(self._xd) < 1e-12):
+            self._target = self._x.copy()  # stopped: holding here is the target
         q = self.arm.joints_from_actuators(self._x)
         J = self.arm.actuator_jacobian(q)
         qd = np.linalg.solve(J, self._xd)
