@@ -26,6 +26,8 @@ ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-
 GIZMO_SCALE = 0.3  # Console._build_scene: add_transform_controls(..., scale=0.3)
 RED, GREEN = (220, 40, 40), (60, 200, 90)
 DRAG_M = 0.05  # how far along the arrow each drag goes (m)
+#: Small enough to keep software WebGL light; the canvas left of viser's panel still ~600 px.
+VIEWPORT = {"width": 1100, "height": 760}
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +53,12 @@ def browser() -> Iterator[Any]:
 
 # -- helpers -----------------------------------------------------------------------------------
 def at_rest(stack: Stack) -> bool:
-    """The last setpoint is at its target and not moving."""
-    sp = stack.service.snapshot()["setpoint"]
-    return bool(sp and sp["at_target"] and max(map(abs, sp["actuators"]["velocity"])) < 1e-9)
+    """The last setpoint is the service's current target, and not moving."""
+    snap = stack.service.snapshot()
+    sp = snap["setpoint"]
+    return bool(sp and sp["at_target"] and max(map(abs, sp["actuators"]["velocity"])) < 1e-9
+                and np.abs(np.subtract(sp["joints"]["position"],
+                                       snap["target"]["aimed"])).max() < 1e-6)
 
 
 def go_home(stack: Stack) -> None:
@@ -118,15 +123,17 @@ class View:
 
 
 def aim_camera(stack: Stack, client_id: int, target: np.ndarray, axes: np.ndarray,
-               distance: float = 1.0) -> None:
-    """Look at target from a direction at equal angles to the gizmo's three axes (from above)."""
+               distance: float = 1.0, pan: float = 0.25) -> None:
+    """Look at target from a direction at equal angles to the gizmo's three axes (from above),
+    panned so that it shows left of the middle, away from viser's panel on the right."""
     cam = stack.console.server.get_clients()[client_id].camera
     signs = [np.array([a, b, c]) for a in (1, -1) for b in (1, -1) for c in (1, -1)]
-    dirs = [axes @ s / np.sqrt(3) for s in signs]
-    d = max(dirs, key=lambda v: v[2])  # the one most from above
+    d = max((axes @ s / np.sqrt(3) for s in signs), key=lambda v: v[2])  # the most from above
+    right = np.cross(-d, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
     cam.up_direction = (0.0, 0.0, 1.0)
-    cam.position = target + distance * d
-    cam.look_at = target
+    cam.position = target + distance * d + pan * right
+    cam.look_at = target + pan * right
 
 
 def read_view(stack: Stack, client_id: int, box: dict[str, float],
@@ -225,14 +232,16 @@ def test_gizmo_rules_on_the_server(stack):
 def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
     console, service, arm = stack.console, stack.service, stack.arm
     go_home(stack)
-    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    ctx = browser.new_context(viewport=VIEWPORT)
     attempts: list[str] = []
     try:
         pg = ctx.new_page()
         pg.goto(stack.url + "/")
         frame = pg.frame_locator("#viewer")
-        frame.get_by_role("button", name="Take control").click(timeout=30_000)
-        frame.get_by_text("You are the operator").wait_for(timeout=10_000)
+        take = frame.get_by_role("button", name="Take control")
+        take.wait_for(timeout=60_000)
+        take.click(timeout=60_000)
+        frame.get_by_text("You are the operator").wait_for(timeout=30_000)
         client_id = console.operator
         assert client_id is not None
         box = pg.locator("#viewer").bounding_box()

@@ -28,16 +28,21 @@ def stack7():
     s.close()
 
 
-def check_stream(arm, joints: list[dict], actuators: list[dict], dt: float) -> None:
-    """Every setpoint: schema-valid, seq without gaps, the two keys consistent, in limits,
-    within speed limits, no jumps."""
+def check_stream(arm, joints: list[dict], actuators: list[dict], dt: float,
+                 skipped_ticks: int = 0) -> None:
+    """Every setpoint: schema-valid, seq in order with no gap the service did not report as
+    a skipped tick (a stalled machine), the two keys consistent, in limits, within speed
+    limits, no jumps."""
     validator = jsonschema.Draft202012Validator(bus.schema("setpoint"))
     assert joints and actuators
     for m in joints[:50] + actuators[:50] + joints[-50:] + actuators[-50:]:
         validator.validate(m)
     by_seq = {m["seq"]: m for m in actuators}
-    seqs = [m["seq"] for m in joints]
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "gap or reorder in the stream"
+    seqs = np.array([m["seq"] for m in joints])
+    assert np.all(np.diff(seqs) >= 1), "reordered or repeated setpoints"
+    gaps = int(np.sum(np.diff(seqs) - 1))
+    assert gaps <= skipped_ticks, f"{gaps} setpoints lost, {skipped_ticks} ticks reported skipped"
+    assert gaps <= 0.05 * len(seqs)
     common = [m for m in joints if m["seq"] in by_seq]
     assert len(common) >= len(joints) - 3
     Q = np.array([m["position"] for m in common])
@@ -53,7 +58,7 @@ def check_stream(arm, joints: list[dict], actuators: list[dict], dt: float) -> N
     assert np.allclose(arm.actuators(Q), X, atol=1e-9)
     assert np.all(np.abs(Xd) <= arm.actuator_max_speed * (1 + 1e-5))
     assert np.all(np.abs(Qd) <= arm.max_velocity * (1 + 1e-5))
-    steps = np.abs(np.diff(X, axis=0))
+    steps = np.abs(np.diff(X, axis=0)) / np.diff([m["seq"] for m in common])[:, None]
     assert np.all(steps <= arm.actuator_max_speed * dt * (1 + 1e-5) + 1e-12)
 
 
@@ -130,7 +135,8 @@ def test_joint_target_streams_valid_setpoints(stack):
     assert np.allclose(snap["setpoint"]["joints"]["position"], r.json()["joints"], atol=1e-9)
     time.sleep(0.1)
     joints, actuators = stack.rec.snapshot()
-    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz)
+    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz,
+                 stack.service.snapshot()["stream"]["skipped_ticks"])
     assert {m["mode"] for m in joints} <= {"track", "hold"}
     # the simulated controller follows
     fb = snap["feedback"]
@@ -197,7 +203,8 @@ def test_estop_latches_and_resets(stack):
     assert r.status_code == 200
     wait_settled(stack)
     joints, actuators = stack.rec.snapshot()
-    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz)
+    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz,
+                 stack.service.snapshot()["stream"]["skipped_ticks"])
 
 
 def test_controller_loss_and_return(stack):
@@ -310,7 +317,8 @@ def test_elbow_only_target_holds_the_tool(stack7):
     assert r.status_code == 200, r.text
     wait_settled(stack)
     joints, actuators = stack.rec.snapshot()
-    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz)
+    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz,
+                 stack.service.snapshot()["stream"]["skipped_ticks"])
     Q = np.array([m["position"] for m in joints])
     assert np.ptp(arm.elbow(Q)) > 0.5 * (z0 - lo) * 0.8
     assert np.abs(arm.fk(Q) - T).max() < 1e-9

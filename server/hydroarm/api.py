@@ -74,6 +74,8 @@ class IkBody(Strict):
                                                    "of the widest feasible interval")
     seed: list[Finite] | None = Field(None, description="joints (rad): sort solutions by "
                                                         "distance to it, nearest first")
+    elbow_range: bool = Field(False, description="hrm7: also return the pose's feasible z4 "
+                                                 "intervals (costs ~6 ms)")
 
 
 class IkBatchBody(Strict):
@@ -235,7 +237,7 @@ def create_app(service: ControlService, console: Any = None) -> FastAPI:
                 reason += " at this elbow height"
         out: dict[str, Any] = {"reachable": bool(solutions), "solutions": solutions,
                                "reason": reason}
-        if arm.redundant:
+        if arm.redundant and body.elbow_range:
             out["elbow_range"] = [list(iv) for iv in arm.elbow_range(T)]
         return out
 

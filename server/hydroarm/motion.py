@@ -112,7 +112,9 @@ class MotionGenerator:
         joints = list(arm.actuator_joints)
         brake = float(np.max(arm.max_velocity[joints] / arm.max_acceleration[joints]
                              + arm.max_acceleration[joints] / arm.max_jerk[joints]))
-        self._horizon = np.array([2 * self.dt, 0.25 * brake, 0.5 * brake, brake])
+        self._horizon = np.array([2 * self.dt + 0.005, 0.25 * brake, 0.5 * brake, brake])
+        self._J_ahead: np.ndarray | None = None
+        self._ticks_since_ahead = 0
         self.mode = HOLD
         self.reset(q0)
 
@@ -142,6 +144,7 @@ class MotionGenerator:
             x[cont] = self._x[cont] + (x[cont] - self._x[cont] + period / 2) % period - period / 2
         self._target = np.clip(x, self.lo, self.hi)
         self.mode = TRACK
+        self._J_ahead = None
         self._set_input(target_velocity_mode=False)
         return self.arm.joints_from_actuators(self._target)
 
@@ -279,10 +282,14 @@ class MotionGenerator:
         """
         arm = self.arm
         # Levers here and along the path ahead, as far as it takes to slow down (a limit that
-        # falls faster than ruckig can brake would be overshot).
-        x_ahead = np.clip(self._x + self._horizon[:, None] * self._xd, self.lo, self.hi)
-        Js = np.concatenate([self._J[None],
-                             arm.actuator_jacobian(arm.joints_from_actuators(x_ahead))])
+        # falls faster than ruckig can brake would be overshot). The look-ahead is refreshed
+        # at most every 5 ms: levers change slowly and it is the costliest part of a tick.
+        self._ticks_since_ahead += 1
+        if self._J_ahead is None or self._ticks_since_ahead * self.dt >= 0.005:
+            x_ahead = np.clip(self._x + self._horizon[:, None] * self._xd, self.lo, self.hi)
+            self._J_ahead = arm.actuator_jacobian(arm.joints_from_actuators(x_ahead))
+            self._ticks_since_ahead = 0
+        Js = np.concatenate([self._J[None], self._J_ahead])
         rows = np.arange(self.n)
         lever = np.abs(Js[:, rows, list(arm.actuator_joints)]).min(axis=0)
         joints = list(arm.actuator_joints)

@@ -9,6 +9,7 @@ motion generator runs in its own thread at the configured rate; every tick publi
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -21,6 +22,10 @@ from .motion import ESTOP, HOLD, ElbowMove, MotionGenerator, Setpoint
 from .robot import Robot
 
 log = logging.getLogger("hydroarm.service")
+
+#: After a stall the stream publishes the ticks it owes back to back, up to this much; beyond
+#: it the ticks are skipped (seq jumps, ``stream.skipped_ticks`` counts them).
+MAX_CATCH_UP_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -37,7 +42,7 @@ class ControlService:
     """Owns the motion generator, the Zenoh session and the stream thread."""
 
     def __init__(self, arm: Robot, config: zenoh.Config, rate_hz: float = 100.0,
-                 controller_timeout_s: float = 0.5, name: str = "dashboard"):
+                 controller_timeout_s: float = 1.0, name: str = "dashboard"):
         self.arm = arm
         self.rate_hz = float(rate_hz)
         self.controller_timeout_s = controller_timeout_s
@@ -56,8 +61,8 @@ class ControlService:
         self._online = False
         self._resync = True  # take the controller's measured state when it (re)appears
         self._estop = {"active": False, "reason": "", "source": "", "since_ns": None}
-        self._stats = {"ticks": 0, "late_ticks": 0, "max_late_s": 0.0, "clamps": 0,
-                       "refused_targets": 0}
+        self._stats = {"ticks": 0, "late_ticks": 0, "skipped_ticks": 0, "max_late_s": 0.0,
+                       "clamps": 0, "refused_targets": 0}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._session: zenoh.Session | None = None
@@ -79,6 +84,9 @@ class ControlService:
         ]
         self._token = s.liveliness().declare_token(bus.key(robot, f"alive/{self.name}"))
         self._units = bus.actuator_units(self.arm.actuator_kinds)
+        # The stream thread must get the interpreter within a fraction of a tick even while a
+        # REST handler computes: Python's default switch interval is 5 ms.
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.2 / self.rate_hz, 0.0005))
         self._thread = threading.Thread(target=self._run, name="hydroarm-stream", daemon=True)
         self._thread.start()
         log.info("streaming %s setpoints at %.0f Hz", robot, self.rate_hz)
@@ -363,21 +371,28 @@ class ControlService:
         self._target_q = self._gen.joints.copy()
 
     def _run(self) -> None:
-        """The stream: publish the precomputed tick on time, then compute the next."""
+        """The stream: at each tick compute the setpoint, publish it, then sleep.
+
+        ``seq`` counts scheduled ticks: if the machine stalls and ticks are skipped, the gap
+        shows in ``seq`` (and in ``stream.skipped_ticks``), it is not hidden.
+        """
         dt = 1.0 / self.rate_hz
         arm, robot = self.arm, self.arm.id
         joint_units = ["rad"] * arm.dof
         pos_units, _ = self._units
-        with self._lock:
-            sp = self._gen.step()
-        next_t = time.perf_counter()
+        t0 = time.perf_counter()
+        tick = 0
         last_estop_pub = 0.0
         while not self._stop.is_set():
-            _sleep_until(next_t)
-            late = time.perf_counter() - next_t
+            _sleep_until(t0 + tick * dt)
+            late = time.perf_counter() - (t0 + tick * dt)
+            now = time.monotonic()
+            with self._lock:
+                if self._online and now - self._feedback_t > self.controller_timeout_s:
+                    self._set_online(False, f"no state for {self.controller_timeout_s} s")
+                sp = self._next_setpoint()
             stamp = bus.now_ns()
-            self._seq += 1
-            seq = self._seq
+            seq = self._seq = tick + 1
             self._pub_joints.put(bus.encode_setpoint(
                 robot=robot, seq=seq, stamp_ns=stamp, kind="joints", mode=sp.mode,
                 names=arm.joint_names, position=sp.joints, velocity=sp.joint_velocity,
@@ -386,7 +401,6 @@ class ControlService:
                 robot=robot, seq=seq, stamp_ns=stamp, kind="actuators", mode=sp.mode,
                 names=arm.actuator_names, position=sp.actuators, velocity=sp.actuator_velocity,
                 units=pos_units, actuator_kinds=arm.actuator_kinds))
-            now = time.monotonic()
             with self._lock:
                 self._last = (seq, stamp, sp)
                 st = self._stats
@@ -398,16 +412,14 @@ class ControlService:
                 self._rate_window.append(now)
                 if len(self._rate_window) > max(20, int(self.rate_hz)):
                     del self._rate_window[0]
-                if self._online and now - self._feedback_t > self.controller_timeout_s:
-                    self._set_online(False, f"no state for {self.controller_timeout_s} s")
-                sp = self._next_setpoint()
             if self._estop["active"] and now - last_estop_pub > 1.0:
                 self._publish_estop()
                 last_estop_pub = now
-            next_t += dt
-            if time.perf_counter() - next_t > 5 * dt:  # fell far behind: do not burst
-                next_t = time.perf_counter()
-
+            tick += 1
+            behind = int((time.perf_counter() - t0) / dt) - tick
+            if behind * dt > MAX_CATCH_UP_S:  # stalled: skip ahead rather than burst, say so
+                tick += behind
+                self._stats["skipped_ticks"] += behind
 
     def _next_setpoint(self) -> Setpoint:
         """One tick: the elbow move if one runs (lock held), else ordinary tracking."""
