@@ -17,13 +17,16 @@ Measured:
   HTTP call, and from the entry of ``ControlService.set_target_pose`` in the REST handler;
 * CPU: this process (hydroarm's threads, broken down, plus the benchmark's own main thread:
   Playwright calls, bookkeeping) and the browser's processes (Chromium, Playwright's node
-  driver, from /proc), idle without a browser, idle with the operator's browser attached, and
-  while the operator drags continuously (mouse moves every 25 ms; viser's browser throttle
-  sends at most one update per 50 ms, so ~20 Hz).
+  driver, from /proc), in four windows: idle without a browser; idle with the operator's
+  browser attached; the operator dragging with the mouse (a move asked for every 25 ms, but
+  ``page.mouse.move`` returns only when Chromium has handled the event, and with software
+  WebGL that takes a few hundred ms during a drag, so this is as fast as the browser goes);
+  and 20 Hz gizmo updates (viser's browser throttle sends at most one per 50 ms) fed straight
+  into ``Console.gizmo_target`` from a thread, along the same path, the browser attached.
 
 Run from the repository root::
 
-    python benchmarks/console.py            # full run, ~3 minutes
+    python benchmarks/console.py            # full run, ~5 minutes
     python benchmarks/console.py --quick    # ~1 minute
     python benchmarks/console.py --json     # also print one JSON object as the last line
 
@@ -586,14 +589,21 @@ def _offset_px(t: float) -> float:
     return STEP_PX + DRAG_AMPLITUDE_PX * (1.0 - np.cos(2 * np.pi * t / DRAG_CYCLE_S)) / 2
 
 
-def inject_updates(stack: Stack, client_id: int, T0: np.ndarray, axis: np.ndarray,
-                   px_per_m: float, seconds: float, rate_hz: float = 20.0) -> int:
+@contextlib.contextmanager
+def injected_updates(stack: Stack, client_id: int, T0: np.ndarray, axis: np.ndarray,
+                     px_per_m: float, seconds: float, rate_hz: float = 20.0
+                     ) -> Iterator[threading.Event]:
     """What viser hands the console for a steady 20 Hz drag, without the browser: start,
-    updates along the arrow (the same path as the mouse drag), end, in a thread of its own."""
+    updates along the arrow (the same path as the mouse drag), end, in a thread of its own.
+
+    Yields an event set when the drag is over; the thread stays alive until the with-block
+    ends, so that a CPU window inside the block still sees its time in /proc.
+    """
     console = stack.console
-    count = [0]
+    done, release = threading.Event(), threading.Event()
 
     def go() -> None:
+        T = T0
         console.gizmo_target(client_id, T0, "start")
         t0 = time.perf_counter()
         k = 0
@@ -603,12 +613,16 @@ def inject_updates(stack: Stack, client_id: int, T0: np.ndarray, axis: np.ndarra
             k += 1
             time.sleep(max(0.0, t0 + k / rate_hz - time.perf_counter()))
         console.gizmo_target(client_id, T, "end")
-        count[0] = k
+        done.set()
+        release.wait(30.0)
 
     th = threading.Thread(target=go, name="bench-injector", daemon=True)
     th.start()
-    th.join()
-    return count[0]
+    try:
+        yield done
+    finally:
+        release.set()
+        th.join(5.0)
 
 
 # -- the run -----------------------------------------------------------------------------------
@@ -690,9 +704,10 @@ def run(n: int, seconds: float, seed: int) -> dict[str, Any]:
                   f"({seconds:g} s) ...", flush=True)
             T0 = gizmo_pose(stack)
             time.sleep(1.0)
-            with cpu_window("20 Hz injected", stack, probe) as w:
-                inject_updates(stack, client_id, T0, grip.sign * T0[:3, grip.axis],
-                               grip.px_per_m, seconds)
+            axis = grip.sign * T0[:3, grip.axis]
+            with injected_updates(stack, client_id, T0, axis, grip.px_per_m, seconds) as done, \
+                    cpu_window("20 Hz injected", stack, probe) as w:
+                done.wait(seconds + 30.0)
             windows.append(w)
             go_home(stack)
             browser.close()
@@ -705,7 +720,19 @@ def run(n: int, seconds: float, seed: int) -> dict[str, Any]:
 
 
 # -- the report --------------------------------------------------------------------------------
-BENCH_THREADS = ("MainThread", "bench-injector")
+#: Thread names as Python or the OS knows them -> what they are.
+THREAD_LABELS = {
+    "MainThread": "benchmark main (Playwright)",
+    "bench-injector": "bench-injector (runs gizmo_target)",
+    "hydroarm-stream": "hydroarm-stream (setpoint loop)",
+    "hydroarm-console": "hydroarm-console (UI loop)",
+    "hydroarm-sim": "hydroarm-sim (simulated controller)",
+    "Thread (<lambda>)": "viser event loop",
+    "Thread (run)": "uvicorn",
+    "Thread (pyo3-closure)": "Zenoh Python callbacks",
+    "ThreadPoolExecutor": "viser callbacks (gizmo_target)",
+    "AnyIO worker thread": "FastAPI sync handlers",
+}
 
 
 def print_report(res: dict[str, Any], n: int) -> None:
@@ -738,13 +765,12 @@ def print_report(res: dict[str, Any], n: int) -> None:
     line("window (s)", [w["seconds"] for w in rows])
     line("gizmo updates / s at the server", [w["gizmo_updates"] / w["seconds"] for w in rows])
     line("this process, total", [w["process_pct"] for w in rows])
-    line("  of which hydroarm (without bench threads)", [
-        w["process_pct"] - sum(w["threads_pct"].get(k, 0.0) for k in BENCH_THREADS)
-        for w in rows])
+    line("  all but the benchmark's main thread", [
+        w["process_pct"] - w["threads_pct"].get("MainThread", 0.0) for w in rows])
     for k in names:
         vals = [w["threads_pct"].get(k) for w in rows]
         if max(v or 0.0 for v in vals) >= 0.5:
-            line(f"  thread {k}", vals)
+            line(f"  {THREAD_LABELS.get(k, k)}", vals)
     line("  threads under 0.5 % each, together", [sum(
         v for k, v in w["threads_pct"].items()
         if max(x["threads_pct"].get(k, 0.0) for x in rows) < 0.5) for w in rows])
@@ -759,11 +785,9 @@ def print_report(res: dict[str, Any], n: int) -> None:
           f"for one per {1000 * DRAG_PERIOD_S:g} ms, each call returns when Chromium has\n"
           "  handled the event); 20 Hz injected: the same path along the arrow, straight into "
           "Console.gizmo_target\n  from a benchmark thread (viser's websocket and dispatch "
-          "left out), the browser attached and watching.\n  Threads: hydroarm-stream = "
-          "setpoint loop, hydroarm-console = UI loop, hydroarm-sim = simulated controller,\n"
-          "  ThreadPoolExecutor = viser callbacks (gizmo_target), AnyIO = REST handlers, "
-          "native = Zenoh (3 sessions:\n  service, simulator, this benchmark's subscriber) and "
-          "others; MainThread = the benchmark (Playwright).")
+          "left out), the browser attached and watching.\n  native: = threads Python did "
+          "not start (Zenoh's runtime, for 3 sessions: the service, the simulator\n  and this "
+          "benchmark's subscriber). The simulator runs in this process, as in `hydroarm serve`.")
     print(f"\nconsole stats {res['console_stats']}\nstream {res['stream']}")
 
 

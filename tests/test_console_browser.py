@@ -6,8 +6,6 @@ Every command is checked where it matters: in the setpoints a real Zenoh subscri
 from __future__ import annotations
 
 import io
-import os
-import shutil
 import time
 
 import numpy as np
@@ -16,23 +14,8 @@ import pytest
 from conftest import Stack
 
 DEG = np.pi / 180
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync"]
 
 
-@pytest.fixture(scope="module")
-def browser():
-    if not os.path.exists(CHROMIUM):
-        if os.environ.get("CI"):
-            pytest.fail("chromium is not installed (.ci/run installs Debian's chromium)")
-        pytest.skip("chromium not installed")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

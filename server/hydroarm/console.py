@@ -271,11 +271,13 @@ class Console:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         self._client_notes.pop(client.client_id, None)
-        if self.operator == client.client_id:
-            self.service.hold("the operator's browser disconnected")
-            with self._lock:  # only now: nobody can command before the hold is in place
-                if self.operator == client.client_id:
-                    self.operator = None
+        with self._lock:  # gizmo events take this lock too: none slips in between
+            was_operator = self.operator == client.client_id
+            if was_operator:
+                self.service.hold("the operator's browser disconnected")
+                self.operator = None
+                self._dragging = False
+        if was_operator:
             self._say("Operator disconnected: holding.")
         self._refresh_notes()
 
@@ -338,15 +340,29 @@ class Console:
 
     # -- commands: one path for gizmo, elbow, jogs ---------------------------------------------
     def gizmo_target(self, client_id: int | None, T: np.ndarray, phase: str) -> bool:
-        """Apply a gizmo pose (the same call as POST /api/target); False if refused."""
+        """Apply a gizmo pose (the same call as POST /api/target); False if refused.
+
+        Serialised under the console lock, so a drag's events and a disconnect never
+        interleave; "end" only settles the drag (snap back if the last pose was refused).
+        """
+        with self._lock:
+            return self._gizmo_target(client_id, T, phase)
+
+    def _gizmo_target(self, client_id: int | None, T: np.ndarray, phase: str) -> bool:
         if not self._is_operator(client_id):
-            if phase == "end" or phase == "update":
+            if phase in ("end", "update"):
+                self._dragging = False
                 self._snap_gizmo()
             self._say("Take control to command the arm.")
             return False
         if phase == "start":
             self._dragging, self._drag_refused = True, False
             return True
+        if phase == "end":
+            self._dragging = False
+            if self._drag_refused:
+                self._snap_gizmo()
+            return not self._drag_refused
         elbow = None
         if self.elbow_slider is not None and self.hold_elbow.value:
             elbow = float(self.elbow_slider.value)
@@ -365,13 +381,11 @@ class Console:
             self.target_marker.color = (220, 40, 40)
             self._say(f"Refused: {res.reason}. The arm stays at the last good pose.")
         self.target_marker.position = T[:3, 3]
-        if phase == "end":
-            self._dragging = False
-            if self._drag_refused:
-                self._snap_gizmo()
         return res.accepted
 
-    def _on_gizmo_event(self, event) -> None:
+    async def _on_gizmo_event(self, event) -> None:
+        # async: viser awaits it on its event loop, so a drag's phases arrive in order (plain
+        # callbacks run in a thread pool, possibly out of order). No await inside.
         T = np.eye(4)
         T[:3, :3] = quat_to_matrix(np.asarray(event.target.wxyz))
         T[:3, 3] = event.target.position

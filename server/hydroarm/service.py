@@ -105,7 +105,10 @@ class ControlService:
             time.sleep(0.01)
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
+            self._thread.join(timeout=10.0)  # never close the session under the stream
+            if self._thread.is_alive():
+                log.error("the stream thread did not stop; leaving the Zenoh session open")
+                return
         if self._session is not None:
             try:
                 self._token.undeclare()
