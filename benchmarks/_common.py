@@ -49,7 +49,8 @@ def restore_sigint() -> None:
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
-def machine() -> dict[str, Any]:
+def machine(packages: tuple[str, ...] = ("hydroarm", "eclipse-zenoh", "fastapi", "uvicorn",
+                                         "httpx", "psutil")) -> dict[str, Any]:
     """CPU model, usable cores and versions of what the benchmarks exercise."""
     cpu = platform.processor() or platform.machine()
     try:
@@ -61,7 +62,7 @@ def machine() -> dict[str, Any]:
     info: dict[str, Any] = {"cpu": cpu, "nproc": len(os.sched_getaffinity(0)),
                             "python": platform.python_version(), "numpy": np.__version__,
                             "loadavg_start": loadavg()}
-    for pkg in ("hydroarm", "eclipse-zenoh", "fastapi", "uvicorn", "httpx", "psutil"):
+    for pkg in packages:
         try:
             info[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:

@@ -24,8 +24,6 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
-import platform
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -35,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from _common import machine
 from hydroarm import Robot, load_robot
 
 ARMS = ("hydm6", "hrm7")
@@ -350,25 +349,6 @@ def bench_rtb(arm: Robot, poses: Poses, counts: Counts) -> tuple[list[Row], list
 
 
 # -- report -------------------------------------------------------------------------------------
-def machine() -> dict[str, Any]:
-    """CPU, core count and library versions."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")),
-                       cpu)
-    except OSError:
-        pass
-    info: dict[str, Any] = {"cpu": cpu, "nproc": len(os.sched_getaffinity(0)),
-                            "python": platform.python_version(), "numpy": np.__version__}
-    for pkg in ("eaik", "roboticstoolbox-python"):
-        try:
-            info[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            info[pkg] = None
-    return info
-
-
 def fmt(x: float | None, spec: str = ".2f") -> str:
     """Number or a dash."""
     return "-" if x is None else format(x, spec)
@@ -444,7 +424,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         verify=500)
     if counts.batch < 1:
         raise SystemExit("--poses must be positive")
-    info = machine()
+    info = machine(("eaik", "roboticstoolbox-python"))
     print("hydroarm IK benchmark")
     print(f"machine: {info['cpu']}, nproc {info['nproc']}, python {info['python']}, "
           f"numpy {info['numpy']}, eaik {info['eaik']}, "
