@@ -335,15 +335,6 @@ def aim_and_read(stack: Stack, client_id: int, T: np.ndarray, box: dict[str, flo
                 int(cam.image_height), box)
 
 
-def at_rest(stack: Stack) -> bool:
-    """The last setpoint is the generator's target and not moving."""
-    snap = stack.service.snapshot()
-    sp = snap["setpoint"]
-    return bool(sp and sp["at_target"] and max(map(abs, sp["actuators"]["velocity"])) < 1e-12
-                and np.abs(np.subtract(sp["joints"]["position"],
-                                       snap["target"]["aimed"])).max() < 1e-9)
-
-
 def wait(cond: Callable[[], bool], timeout: float, poll: float = 0.002) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -355,7 +346,7 @@ def wait(cond: Callable[[], bool], timeout: float, poll: float = 0.002) -> bool:
 
 def go_home(stack: Stack) -> None:
     stack.service.set_target_joints(stack.arm.home)
-    if not wait(lambda: at_rest(stack), 30, 0.01):
+    if not wait(stack.at_rest, 30, 0.01):
         raise RuntimeError("the arm did not come to rest at home")
     home = stack.arm.fk(stack.arm.home)
     if not wait(lambda: np.abs(gizmo_pose(stack) - home).max() < 1e-6, 5, 0.01):
@@ -454,7 +445,7 @@ class Sample:
 
 def settle(stack: Stack, rng: np.random.Generator) -> bool:
     """Wait for rest, then a random fraction of two ticks (to sample every tick phase)."""
-    ok = wait(lambda: at_rest(stack), 5.0)
+    ok = wait(stack.at_rest, 5.0)
     time.sleep(rng.uniform(0.0, 2.0 / RATE_HZ))
     return ok
 
@@ -487,7 +478,7 @@ def measure_gizmo(page: Any, stack: Stack, probe: Probe, grip: Grip, n: int,
             poses.append(c.T)
             continue
         samples.append(s)
-        wait(lambda: not at_rest(stack), 0.5, 0.001)  # the move has begun
+        wait(lambda: not stack.at_rest(), 0.5, 0.001)  # the move has begun
     return samples, poses, missed
 
 
@@ -526,7 +517,7 @@ def measure_rest(stack: Stack, probe: Probe, poses: list[np.ndarray], n: int,
             s.t_server, s.t_done = c.t_in, c.t_out
             if k >= 2:
                 samples.append(s)
-            wait(lambda: not at_rest(stack), 0.5, 0.001)
+            wait(lambda: not stack.at_rest(), 0.5, 0.001)
     return samples, missed
 
 

@@ -168,6 +168,13 @@ class Stack:
         self.sim.stop()
         self.sim = None
 
+    def at_rest(self, tol: float = 1e-9) -> bool:
+        """The last setpoint is at rest (``at_target``) on the service's current target."""
+        snap = self.service.snapshot()
+        sp = snap["setpoint"]
+        return bool(sp and sp["at_target"] and np.abs(np.subtract(
+            sp["joints"]["position"], snap["target"]["aimed"])).max() < tol)
+
     @staticmethod
     def wait(cond, timeout: float, what: str) -> None:
         import time

@@ -25,13 +25,19 @@ def stack():
     s.close()
 
 
-@pytest.fixture
-def page(browser, stack):
+def open_console(browser, stack):
+    """A new browser context on the console page, once the 3D view's GUI is up."""
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     pg = ctx.new_page()
     pg.goto(stack.url + "/")
     frame = pg.frame_locator("#viewer")
     frame.get_by_role("button", name="Take control").wait_for(timeout=30_000)
+    return ctx, pg, frame
+
+
+@pytest.fixture
+def page(browser, stack):
+    ctx, pg, frame = open_console(browser, stack)
     yield pg, frame
     ctx.close()
     # leave the console as we found it: nobody in control, e-stop clear, arm home
@@ -161,11 +167,7 @@ def test_a_second_client_cannot_command(page, browser, stack):
 
 
 def test_operator_leaving_holds_the_arm(browser, stack):
-    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
-    pg = ctx.new_page()
-    pg.goto(stack.url + "/")
-    frame = pg.frame_locator("#viewer")
-    frame.get_by_role("button", name="Take control").wait_for(timeout=30_000)
+    ctx, _, frame = open_console(browser, stack)
     take_control(frame)
     frame.get_by_role("button", name="Joints").click()
     set_slider(frame, "q1 shoulder_yaw", 40.0)

@@ -35,19 +35,10 @@ def stack() -> Iterator[Stack]:
 
 
 # -- helpers -----------------------------------------------------------------------------------
-def at_rest(stack: Stack) -> bool:
-    """The last setpoint is the service's current target, and not moving."""
-    snap = stack.service.snapshot()
-    sp = snap["setpoint"]
-    return bool(sp and sp["at_target"] and max(map(abs, sp["actuators"]["velocity"])) < 1e-9
-                and np.abs(np.subtract(sp["joints"]["position"],
-                                       snap["target"]["aimed"])).max() < 1e-6)
-
-
 def go_home(stack: Stack) -> None:
     """Target home and wait until the arm rests there (and the gizmo with it)."""
     assert stack.service.set_target_joints(stack.arm.home).accepted
-    stack.wait(lambda: at_rest(stack), 20, "the arm to rest at home")
+    stack.wait(lambda: stack.at_rest(1e-6), 20, "the arm to rest at home")
     stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo to sit at the target")
 
 
@@ -281,7 +272,7 @@ def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
                 break
             if n > 0:  # grabbed something else (a plane or a ring): start again from home
                 service.set_target_joints(arm.home)
-                stack.wait(lambda: at_rest(stack), 20, "the arm to rest at home")
+                stack.wait(lambda: stack.at_rest(1e-6), 20, "the arm to rest at home")
                 stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo back home")
         assert done is not None, "no drag moved the gizmo along its arrow:\n" + \
             "\n".join(attempts)

@@ -63,12 +63,7 @@ def check_stream(arm, joints: list[dict], actuators: list[dict], dt: float,
 
 
 def wait_settled(stack: Stack, timeout: float = 30.0) -> dict:
-    def settled():
-        snap = stack.service.snapshot()
-        sp = snap["setpoint"]
-        return sp is not None and sp["at_target"] and np.allclose(
-            sp["joints"]["position"], snap["target"]["aimed"], atol=1e-9)
-    stack.wait(settled, timeout, "the arm to arrive")
+    stack.wait(stack.at_rest, timeout, "the arm to arrive")
     return stack.service.snapshot()
 
 
