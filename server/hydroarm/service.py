@@ -8,6 +8,7 @@ motion generator runs in its own thread at the configured rate; every tick publi
 
 from __future__ import annotations
 
+import gc
 import logging
 import sys
 import threading
@@ -87,6 +88,10 @@ class ControlService:
         # The stream thread must get the interpreter within a fraction of a tick even while a
         # REST handler computes: Python's default switch interval is 5 ms.
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.2 / self.rate_hz, 0.0005))
+        # A full garbage collection walks every live object while holding the interpreter;
+        # over a large heap that is a stall of tens of ms. Objects alive at start-up (modules,
+        # the model, meshes) are moved out of the collector's way.
+        gc.freeze()
         self._thread = threading.Thread(target=self._run, name="hydroarm-stream", daemon=True)
         self._thread.start()
         log.info("streaming %s setpoints at %.0f Hz", robot, self.rate_hz)
