@@ -122,6 +122,7 @@ class ControlService:
             finally:
                 self._session.close()
             self._session = None
+        gc.unfreeze()  # give start-up's objects back to the collector
         log.info("stream stopped with a hold; Zenoh session closed")
 
     def __enter__(self) -> ControlService:
