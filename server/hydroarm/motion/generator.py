@@ -28,8 +28,8 @@ from ruckig import (
     Synchronization,
 )
 
-from .actuation import LinkageCylinder, RotaryActuator, RpyWristCylinders
-from .robot import Robot
+from ..actuation import LinkageCylinder, RotaryActuator, RpyWristCylinders
+from ..robot import Robot
 
 TRACK, HOLD, ESTOP = "track", "hold", "estop"
 VELOCITY_HEADROOM = 0.97
@@ -341,82 +341,3 @@ class MotionGenerator:
         with np.errstate(invalid="ignore"):
             v = a * (-t / 2 + np.sqrt(t * t / 4 + 2 * room / a))
         return np.where(np.isfinite(room), v, np.inf)
-
-
-class ElbowMove:
-    """Move the redundant arm's elbow height to z_target with the tool held exactly.
-
-    The path is the self-motion manifold of the fixed tool pose T, parametrised by z4: a
-    one-axis jerk-limited profile on z4 (ruckig), and every tick the IK solution at z4(t)
-    nearest the previous one. The z4 limits come from the actuator limits through dx/dz4,
-    evaluated every tick, so no actuator exceeds its speed. Between ticks the tool does not
-    move at all: each setpoint is an exact IK solution of T.
-    """
-
-    def __init__(self, gen: MotionGenerator, T: np.ndarray, q_start: np.ndarray,
-                 z_target: float):
-        self.gen = gen
-        self.arm = gen.arm
-        self.T = np.asarray(T, dtype=float)
-        self.q = np.asarray(q_start, dtype=float)
-        self.z_target = float(z_target)
-        self._otg = Ruckig(1, gen.dt)
-        self._inp = InputParameter(1)
-        self._out = OutputParameter(1)
-        self._inp.current_position = [float(self.arm.elbow(self.q))]
-        self._inp.current_velocity = [0.0]
-        self._inp.current_acceleration = [0.0]
-        self._inp.target_position = [self.z_target]
-        self.done = False
-        self._ticks = 0
-        self._refresh = max(1, round(0.02 / gen.dt))  # path look-ahead every 20 ms
-        self._sens_ahead = np.zeros(gen.n)
-
-    def _sensitivity(self, z: float) -> np.ndarray:
-        """|dx/dz4| by central differences along the manifold (actuator units per m)."""
-        h = 1e-4
-        sols = []
-        for zz in (z - h, z + h):
-            c = self.arm.solve_near(self.T, self.q, zz)
-            if not c.ok:
-                return np.full(self.gen.n, np.nan)
-            sols.append(self.arm.actuators(c.joints))
-        return np.abs(sols[1] - sols[0]) / (2 * h)
-
-    def _path_sensitivity(self, z: float) -> np.ndarray:
-        """The largest |dx/dz4| between here and the target: the speed must suit the worst
-        stretch ahead (it grows without bound toward a fold of the z4 parametrisation)."""
-        pts = np.linspace(z, self.z_target, 6)
-        return np.max([self._sensitivity(p) for p in pts], axis=0)
-
-    def step(self) -> np.ndarray:
-        """The next configuration; sets ``done`` when z4 has arrived."""
-        z = self._inp.current_position[0]
-        if self._ticks % self._refresh == 0:
-            self._sens_ahead = self._path_sensitivity(z)
-        self._ticks += 1
-        sens = np.maximum(self._sensitivity(z), self._sens_ahead)
-        v, a, j = self.gen.limits_here()
-        if not np.all(np.isfinite(sens)):
-            raise ValueError("the elbow path left the feasible set")
-        with np.errstate(divide="ignore"):
-            vz = float(np.min(np.where(sens > 1e-9, 0.9 * v / sens, np.inf)))
-            az = float(np.min(np.where(sens > 1e-9, 0.5 * a / sens, np.inf)))
-            jz = float(np.min(np.where(sens > 1e-9, 0.5 * j / sens, np.inf)))
-        self._inp.max_velocity = [min(vz, 0.5)]
-        self._inp.max_acceleration = [min(az, 2.0)]
-        self._inp.max_jerk = [min(jz, 20.0)]
-        try:
-            res = self._otg.update(self._inp, self._out)
-        except RuckigError:
-            res = Result.Error
-        if res not in (Result.Working, Result.Finished):
-            raise ValueError("the elbow profile could not be computed")
-        z_next = self._out.new_position[0]
-        self._out.pass_to_input(self._inp)
-        choice = self.arm.solve_near(self.T, self.q, z_next)
-        if not choice.ok:
-            raise ValueError(f"no solution at z4 = {z_next:.4f} m: {choice.reason}")
-        self.q = choice.joints
-        self.done = res == Result.Finished
-        return self.q

@@ -1,0 +1,28 @@
+"""The Zenoh side: key expressions, JSON message codecs, session configuration.
+
+Keys, all under ``hydroarm/<robot>/``:
+
+* ``setpoint/joints``, ``setpoint/actuators``: every motion tick, same ``seq`` and ``stamp_ns``.
+* ``state``: the controller's measured joints and actuators.
+* ``estop``: e-stop raised or released (latched state, published on change and once a second).
+* ``alive/dashboard``, ``alive/controller``: liveliness tokens.
+
+Payloads are JSON objects described by the JSON Schema files in ``hydroarm/schemas/``.
+"""
+
+from .codecs import (
+    SCHEMA_VERSION,
+    actuator_units,
+    decode,
+    encode_estop,
+    encode_setpoint,
+    encode_state,
+    now_ns,
+    schema,
+)
+from .keys import PREFIX, key
+from .session import open_session, publisher, session_config
+
+__all__ = ["PREFIX", "SCHEMA_VERSION", "actuator_units", "decode", "encode_estop",
+           "encode_setpoint", "encode_state", "key", "now_ns", "open_session", "publisher",
+           "schema", "session_config"]

@@ -1,0 +1,20 @@
+"""Motion: pure, fixed-tick setpoint generation (no I/O, no threads).
+
+* ``generator``: jerk-limited tracking of a joint target in actuator space.
+* ``elbow``: the redundant arm's elbow along the self-motion manifold, tool held.
+"""
+
+from .elbow import ElbowMove
+from .generator import (
+    ESTOP,
+    HOLD,
+    TRACK,
+    VELOCITY_HEADROOM,
+    Margins,
+    MotionGenerator,
+    Setpoint,
+    actuator_bounds,
+)
+
+__all__ = ["ESTOP", "HOLD", "TRACK", "VELOCITY_HEADROOM", "ElbowMove", "Margins",
+           "MotionGenerator", "Setpoint", "actuator_bounds"]
