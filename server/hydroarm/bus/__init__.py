@@ -19,10 +19,11 @@ from .codecs import (
     encode_state,
     now_ns,
     schema,
+    setpoint_template,
 )
 from .keys import PREFIX, key
 from .session import open_session, publisher, session_config
 
 __all__ = ["PREFIX", "SCHEMA_VERSION", "actuator_units", "decode", "encode_estop",
            "encode_setpoint", "encode_state", "key", "now_ns", "open_session", "publisher",
-           "schema", "session_config"]
+           "schema", "session_config", "setpoint_template"]

@@ -42,6 +42,38 @@ def encode_setpoint(*, robot: str, seq: int, stamp_ns: int, kind: str, mode: str
     return json.dumps(msg, separators=(",", ":")).encode()
 
 
+class SetpointTemplate:
+    """A setpoint message with everything but ``seq`` and ``stamp_ns`` filled in.
+
+    ``fill(mode, position, velocity)`` gives a %-format string; the stream inserts
+    ``seq`` and ``stamp_ns`` at the deadline (``text % (seq, stamp_ns)``), so the publish
+    itself costs one string format. The result equals ``encode_setpoint``'s.
+    """
+
+    def __init__(self, robot: str, kind: str, names, units, actuator_kinds=None):
+        def js(v) -> str:
+            return json.dumps(v, separators=(",", ":")).replace("%", "%%")
+
+        self._head = (f'{{"schema":{SCHEMA_VERSION},"robot":{js(robot)},"seq":%d,'
+                      f'"stamp_ns":%d,"kind":{js(kind)},"mode":')
+        tail = f',"units":{js(list(units))}'
+        if actuator_kinds is not None:
+            tail += f',"actuator_kinds":{js(list(actuator_kinds))}'
+        self._names = f',"names":{js(list(names))},"position":'
+        self._tail = tail + "}"
+
+    def fill(self, mode: str, position: np.ndarray, velocity: np.ndarray) -> str:
+        return "".join((self._head, json.dumps(mode), self._names,
+                        json.dumps(_floats(position), separators=(",", ":")), ',"velocity":',
+                        json.dumps(_floats(velocity), separators=(",", ":")), self._tail))
+
+
+def setpoint_template(*, robot: str, kind: str, names, units,
+                      actuator_kinds=None) -> SetpointTemplate:
+    """The template of one robot's ``setpoint/joints`` or ``setpoint/actuators`` messages."""
+    return SetpointTemplate(robot, kind, names, units, actuator_kinds)
+
+
 def encode_state(*, robot: str, seq: int, stamp_ns: int, mode: str, source: str,
                  joint_names, joints: np.ndarray, joint_velocity: np.ndarray,
                  actuator_names, actuators: np.ndarray, actuator_velocity: np.ndarray,
@@ -57,10 +89,17 @@ def encode_state(*, robot: str, seq: int, stamp_ns: int, mode: str, source: str,
     }, separators=(",", ":")).encode()
 
 
-def encode_estop(*, robot: str, active: bool, reason: str, source: str) -> bytes:
-    return json.dumps({"schema": SCHEMA_VERSION, "robot": robot, "stamp_ns": now_ns(),
-                       "active": active, "reason": reason, "source": source},
-                      separators=(",", ":")).encode()
+def encode_estop(*, robot: str, active: bool, reason: str, source: str,
+                 dashboard: str | None = None, press: str | None = None) -> bytes:
+    """An ``estop`` message; ``dashboard`` names the dashboard that relays it for a client,
+    ``press`` identifies one press (it may reach a listener by two paths)."""
+    msg = {"schema": SCHEMA_VERSION, "robot": robot, "stamp_ns": now_ns(), "active": active,
+           "reason": reason, "source": source}
+    if dashboard is not None:
+        msg["dashboard"] = dashboard
+    if press is not None:
+        msg["press"] = press
+    return json.dumps(msg, separators=(",", ":")).encode()
 
 
 def decode(payload: bytes | bytearray | memoryview) -> dict:

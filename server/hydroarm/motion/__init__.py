@@ -2,6 +2,7 @@
 
 * ``generator``: jerk-limited tracking of a joint target in actuator space.
 * ``elbow``: the redundant arm's elbow along the self-motion manifold, tool held.
+* ``tracker``: the two as one explicit state machine, what the stream steps every tick.
 """
 
 from .elbow import ElbowMove
@@ -15,6 +16,7 @@ from .generator import (
     Setpoint,
     actuator_bounds,
 )
+from .tracker import Tracker
 
 __all__ = ["ESTOP", "HOLD", "TRACK", "VELOCITY_HEADROOM", "ElbowMove", "Margins",
-           "MotionGenerator", "Setpoint", "actuator_bounds"]
+           "MotionGenerator", "Setpoint", "Tracker", "actuator_bounds"]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig, RuckigError
 
 from .generator import MotionGenerator
 
@@ -33,9 +33,29 @@ class ElbowMove:
         self._inp.current_acceleration = [0.0]
         self._inp.target_position = [self.z_target]
         self.done = False
+        self.stopping = False
         self._ticks = 0
         self._refresh = max(1, round(0.02 / gen.dt))  # path look-ahead every 20 ms
         self._sens_ahead = np.zeros(gen.n)
+
+    def retarget(self, z_target: float) -> None:
+        """Aim at a new elbow height without stopping: the profile continues from its
+        current z4, speed and acceleration (a dragged slider sends a stream of these)."""
+        self.z_target = float(z_target)
+        self._inp.control_interface = ControlInterface.Position
+        self._inp.target_position = [self.z_target]
+        self.stopping = False
+        self._ticks = 0  # refresh the look-ahead toward the new end at the next step
+        self.done = False
+
+    def stop(self) -> None:
+        """Brake the elbow to rest on the manifold (jerk-limited; the tool stays held)."""
+        self.z_target = float(self._inp.current_position[0])
+        self._inp.control_interface = ControlInterface.Velocity
+        self._inp.target_velocity = [0.0]
+        self._inp.target_acceleration = [0.0]
+        self._ticks = 0
+        self.stopping = True
 
     def _sensitivity(self, z: float) -> np.ndarray:
         """|dx/dz4| by central differences along the manifold (actuator units per m)."""

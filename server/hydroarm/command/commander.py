@@ -1,0 +1,328 @@
+"""The one command authority: who may move the arm, and what becomes of each command.
+
+``Commander`` owns the control lease, the e-stop latch and the controller's online state,
+and applies accepted commands to the ``Tracker`` the stream steps. Every command source — REST,
+the console, Zenoh rate commands, ROS — arrives here with its lease and its source; stopping
+(``estop``, ``hold``) needs no lease, moving and releasing the e-stop do. Each call returns an
+``Outcome`` (a ``Code`` and a message) and records an ``Event`` in ``pending_events`` for the
+caller to publish.
+
+Pure: no I/O, no threads, time passed in. The stream process calls it under one lock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..motion import ESTOP, Tracker
+from ..robot import Robot
+from .events import Event
+from .lease import Lease, digest
+from .reasons import Code
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What became of a command: accepted (with what it aims at) or refused (why)."""
+
+    code: Code
+    message: str = ""
+    holder: str | None = None
+    lease: str | None = None  # only when a lease was granted
+    ttl_s: float | None = None
+    joints: tuple[float, ...] | None = None  # the joints now aimed at
+    elbow: float | None = None
+    version: int | None = None  # the tracker's command count after this one
+
+    @property
+    def accepted(self) -> bool:
+        return self.code is Code.OK
+
+    @classmethod
+    def refused(cls, code: Code, detail: str = "", holder: str | None = None) -> Outcome:
+        return cls(code, code.text + (f" ({detail})" if detail else ""), holder=holder)
+
+
+@dataclass
+class EstopLatch:
+    active: bool = False
+    reason: str = ""
+    source: str = ""
+    since_ns: int | None = None
+
+    def to_dict(self) -> dict:
+        return {"active": self.active, "reason": self.reason, "source": self.source,
+                "since_ns": self.since_ns}
+
+
+@dataclass
+class ControllerLink:
+    """Is the controller there? Its liveliness token AND a fresh ``state`` from it.
+
+    Feedback belongs to one controller's life: it is dropped when its token goes, and the
+    command is re-synced (bumpless) from the first state that arrives after it is back.
+    """
+
+    timeout_s: float = 1.0
+    token: bool = False
+    online: bool = False
+    feedback: dict | None = None
+    feedback_t: float = -math.inf
+    needs_resync: bool = True
+
+
+@dataclass
+class Stats:
+    accepted: int = 0
+    refused: int = 0
+    lease_lapses: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+class Commander:
+    """Lease, e-stop latch, controller state, and the commands that move the arm."""
+
+    def __init__(self, arm: Robot, tracker: Tracker, *, lease_ttl_s: float = 5.0,
+                 controller_timeout_s: float = 1.0, name: str = "dashboard"):
+        self.arm = arm
+        self.tracker = tracker
+        self.lease = Lease(lease_ttl_s)
+        self.estop_latch = EstopLatch()
+        self.controller = ControllerLink(timeout_s=controller_timeout_s)
+        self.name = name
+        self.standby = False  # another dashboard drives this robot
+        self.stats = Stats()
+        self.pending_events: list[Event] = []
+        self.estop_changed = False  # the shell publishes the latch when set, then clears it
+        self._presses: list[str] = []  # ids of recent e-stop presses (one press, two paths)
+
+    # -- events ----------------------------------------------------------------------------
+    def _record(self, kind: str, source: str, outcome: Outcome, **detail) -> Outcome:
+        if outcome.accepted:
+            self.stats.accepted += 1
+        else:
+            self.stats.refused += 1
+        self.pending_events.append(Event(kind, source, outcome.code, outcome.message,
+                                         self.lease.holder, detail))
+        return outcome
+
+    def take_events(self) -> list[Event]:
+        events, self.pending_events = self.pending_events, []
+        return events
+
+    # -- the lease --------------------------------------------------------------------------
+    def _expire(self, now: float) -> None:
+        holder = self.lease.holder
+        if self.lease.expire(now):
+            self.stats.lease_lapses += 1
+            self.tracker.hold()
+            self._record("lease.lapse", "stream", Outcome(
+                Code.OK, f"{holder} went quiet for {self.lease.ttl_s:g} s: lease lapsed, "
+                         "holding"))
+
+    def take(self, holder: str, source: str, now: float, force: bool = False) -> Outcome:
+        self._expire(now)
+        code, value, previous = self.lease.take(holder, now, force)
+        if code is not Code.OK:
+            return self._record("lease.take", source, Outcome.refused(
+                code, f"held by {previous}", previous), force=force)
+        if previous is not None:  # a take-over: the new holder does not inherit a motion
+            self.tracker.hold()
+        msg = f"{holder} took control" + (f" over from {previous}" if previous else "")
+        return self._record("lease.takeover" if previous else "lease.take", source, Outcome(
+            Code.OK, msg, holder, value, self.lease.ttl_s), previous=previous)
+
+    def renew(self, lease: str | None, source: str, now: float) -> Outcome:
+        self._expire(now)
+        code = self.lease.check(lease, now)
+        if code is not Code.OK:
+            return self._record("lease.renew", source, self._lease_refusal(code))
+        return Outcome(Code.OK, "renewed", self.lease.holder, ttl_s=self.lease.ttl_s)
+
+    def release(self, lease: str | None, source: str, now: float) -> Outcome:
+        self._expire(now)
+        holder = self.lease.holder
+        code = self.lease.release(lease, now)
+        if code is not Code.OK:
+            return self._record("lease.release", source, self._lease_refusal(code))
+        self.tracker.hold()
+        return self._record("lease.release", source, Outcome(
+            Code.OK, f"{holder} released control: holding"))
+
+    def _lease_refusal(self, code: Code) -> Outcome:
+        holder = self.lease.holder
+        return Outcome.refused(code, f"held by {holder}" if holder else "nobody holds it",
+                               holder)
+
+    def _may_move(self, lease: str | None, now: float) -> Outcome | None:
+        """None if a moving command may proceed, else the refusal (lease checked first)."""
+        if self.standby:
+            return Outcome.refused(Code.STANDBY)
+        self._expire(now)
+        code = self.lease.check(lease, now)
+        if code is not Code.OK:
+            return self._lease_refusal(code)
+        if self.estop_latch.active:
+            return Outcome.refused(Code.ESTOP_LATCHED)
+        if not self.controller.online:
+            return Outcome.refused(Code.CONTROLLER_OFFLINE)
+        return None
+
+    def lease_check(self, lease: str | None, now: float) -> Outcome | None:
+        """The refusal a moving command with this lease would get now (None: it may move).
+
+        Used by the front before it spends time on IK: nothing is recorded or renewed.
+        """
+        if self.standby:
+            return Outcome.refused(Code.STANDBY)
+        info = self.lease.info(now)
+        if not lease:
+            return self._lease_refusal(Code.NO_LEASE)
+        if info.digest is None or digest(lease) != info.digest or info.expires_in_s <= 0:
+            return self._lease_refusal(Code.STALE_LEASE)
+        if self.estop_latch.active:
+            return Outcome.refused(Code.ESTOP_LATCHED)
+        if not self.controller.online:
+            return Outcome.refused(Code.CONTROLLER_OFFLINE)
+        return None
+
+    # -- moving commands --------------------------------------------------------------------
+    def target_joints(self, q, lease: str | None, source: str, now: float,
+                      kind: str = "target") -> Outcome:
+        """Move to joints q (rad), inside every joint and stroke limit."""
+        refusal = self._may_move(lease, now)
+        if refusal is None:
+            q = np.asarray(q, dtype=float)
+            if q.shape != (self.arm.dof,) or not np.all(np.isfinite(q)):
+                refusal = Outcome.refused(Code.BAD_INPUT,
+                                          f"joints must be {self.arm.dof} finite numbers (rad)")
+            elif not self.arm.within_limits(q):
+                refusal = Outcome.refused(Code.OUTSIDE_LIMITS)
+        if refusal is not None:
+            return self._record(kind, source, refusal)
+        aimed = self.tracker.track(q)
+        return self._record(kind, source, Outcome(
+            Code.OK, holder=self.lease.holder, joints=tuple(aimed.tolist()),
+            elbow=self._elbow_of(aimed), version=self.tracker.version))
+
+    def elbow(self, T, z4: float, q_end, lease: str | None, source: str,
+              now: float) -> Outcome:
+        """Elbow to z4 with the tool held at T (q_end: the IK solution there, from the front)."""
+        refusal = self._may_move(lease, now)
+        if refusal is None and not self.arm.redundant:
+            refusal = Outcome.refused(Code.NOT_REDUNDANT)
+        if refusal is None:
+            q_end = np.asarray(q_end, dtype=float)
+            if not (math.isfinite(z4) and q_end.shape == (self.arm.dof,)
+                    and np.all(np.isfinite(q_end)) and self.arm.within_limits(q_end)):
+                refusal = Outcome.refused(Code.BAD_INPUT, "elbow end outside the limits")
+            elif not self.tracker.elbow(np.asarray(T, dtype=float), float(z4), q_end):
+                refusal = Outcome.refused(Code.BUSY)
+        if refusal is not None:
+            return self._record("elbow", source, refusal, elbow=z4)
+        return self._record("elbow", source, Outcome(
+            Code.OK, holder=self.lease.holder, joints=tuple(q_end.tolist()), elbow=float(z4),
+            version=self.tracker.version), elbow=z4)
+
+    def reset_estop(self, lease: str | None, source: str, now: float) -> Outcome:
+        """Release a latched e-stop (needs the lease); the arm then holds where it is."""
+        self._expire(now)
+        code = self.lease.check(lease, now)
+        if code is not Code.OK:
+            return self._record("estop.reset", source, self._lease_refusal(code))
+        if not self.estop_latch.active:
+            return self._record("estop.reset", source, Outcome.refused(Code.NOT_ESTOPPED))
+        self.tracker.release()
+        link = self.controller
+        if link.online and link.feedback is not None:
+            self._resync()
+        self.estop_latch = EstopLatch()
+        self.estop_changed = True
+        return self._record("estop.reset", source, Outcome(
+            Code.OK, "e-stop released: holding", self.lease.holder))
+
+    # -- stopping: open to everyone ---------------------------------------------------------
+    def estop(self, reason: str, source: str, now_ns: int, record_repeat: bool = True,
+              press: str | None = None) -> bool:
+        """Latch the e-stop (the setpoint freezes at once). True if it was not latched.
+
+        A press while latched changes nothing but is recorded (unless ``record_repeat`` is
+        False: peers re-publish a latched e-stop every second). A press that arrives twice
+        (over Zenoh and from the front, same ``press`` id) is recorded once."""
+        if press is not None:
+            if press in self._presses:
+                return False
+            self._presses = [*self._presses[-15:], press]
+        first = not self.estop_latch.active
+        self.tracker.estop()
+        if first:
+            self.estop_latch = EstopLatch(True, reason, source, now_ns)
+            self.estop_changed = True
+        if first or record_repeat:
+            self._record("estop", source, Outcome(
+                Code.OK, reason if first else f"{reason} (already latched)"))
+        return first
+
+    def hold(self, reason: str, source: str) -> Outcome:
+        """A smooth stop where the arm is (an operator left, the front went away, ...)."""
+        self.tracker.hold()
+        return self._record("hold", source, Outcome(Code.OK, reason))
+
+    # -- the controller ---------------------------------------------------------------------
+    def on_controller_token(self, alive: bool, now: float) -> None:
+        link = self.controller
+        link.token = alive
+        if not alive:
+            link.feedback = None  # its feedback dies with it
+            link.feedback_t = -math.inf
+            if link.online:
+                self._set_online(False, "its liveliness token went away")
+
+    def on_controller_state(self, msg: dict, now: float) -> None:
+        link = self.controller
+        link.feedback = msg
+        link.feedback_t = now
+        if link.token and not link.online:
+            self._set_online(True)
+
+    def _set_online(self, online: bool, why: str = "") -> None:
+        link = self.controller
+        link.online = online
+        if online:
+            if link.needs_resync and not self.estop_latch.active:
+                self._resync()
+            link.needs_resync = False
+            self._record("controller", "stream", Outcome(Code.OK, "controller online"))
+        else:
+            self.tracker.hold()
+            link.needs_resync = True
+            self._record("controller", "stream", Outcome(
+                Code.CONTROLLER_OFFLINE, f"controller OFFLINE ({why}): holding"))
+
+    def _resync(self) -> None:
+        """Bumpless start: command where the arm really is (its last measured state)."""
+        q = np.asarray(self.controller.feedback["joints"]["position"], dtype=float)
+        gen = self.tracker.gen
+        if not self.arm.within_limits(q):
+            q = self.arm.joints_from_actuators(np.clip(self.arm.actuators(q), gen.lo, gen.hi))
+        self.tracker.reset(q)
+
+    # -- the tick ---------------------------------------------------------------------------
+    def tick(self, now: float):
+        """Time-driven changes (lease lapse, controller silence), then one motion tick."""
+        self._expire(now)
+        link = self.controller
+        if link.online and now - link.feedback_t > link.timeout_s:
+            self._set_online(False, f"no state for {link.timeout_s:g} s")
+        return self.tracker.step()
+
+    # -- reading ----------------------------------------------------------------------------
+    def _elbow_of(self, q: np.ndarray) -> float | None:
+        return float(self.arm.elbow(q)) if self.arm.redundant else None
+
+    @property
+    def mode(self) -> str:
+        return ESTOP if self.estop_latch.active else self.tracker.mode

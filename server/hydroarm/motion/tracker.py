@@ -1,0 +1,154 @@
+"""What the stream follows, one tick at a time: a joint target, or the elbow along the
+self-motion manifold with the tool held. Pure: no I/O, no threads, no clock.
+
+Two explicit modes of motion, never switched silently:
+
+* ``track(q)``: jerk-limited, time-optimal motion to joints q in actuator space
+  (``MotionGenerator``);
+* ``elbow(T, z4)``: the redundant arm's elbow to height z4 with the tool held at pose T exactly
+  (``ElbowMove``); a new ``elbow`` call while one runs for the same pose continues from where
+  the profile is (a dragged slider), it does not restart or leave the manifold.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from ..robot import Robot
+from .elbow import ElbowMove
+from .generator import ESTOP, HOLD, Margins, MotionGenerator, Setpoint
+
+log = logging.getLogger("hydroarm.motion")
+
+#: Two poses closer than this (max-abs over the 4x4) are the same held pose.
+SAME_POSE = 1e-9
+
+
+class Tracker:
+    """The motion generator and, when the elbow moves, the self-motion path."""
+
+    def __init__(self, arm: Robot, rate_hz: float, q0: np.ndarray, margins: Margins | None = None):
+        self.arm = arm
+        self.gen = MotionGenerator(arm, rate_hz, q0, margins or Margins())
+        self.elbow_move: ElbowMove | None = None
+        self.last: Setpoint | None = None
+        self._target = self.gen.joints.copy()
+        self.stopped_reason: str | None = None  # why the last elbow move ended early, if it did
+        self.version = 0  # counts commands: a reader can tell which target is newer
+        self._quiet = False  # at rest and nothing commanded since: the next tick is the same
+
+    # -- reading ----------------------------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        return self.gen.mode
+
+    @property
+    def joints(self) -> np.ndarray:
+        """The last commanded joints."""
+        return self.gen.joints
+
+    @property
+    def target(self) -> np.ndarray:
+        """Where the arm is going: the joint target, the elbow move's end, or (holding) here."""
+        if self.elbow_move is None and self.gen.mode == HOLD:
+            return self.gen.joints
+        return self._target
+
+    @property
+    def at_rest(self) -> bool:
+        """Arrived and still: nothing left to do."""
+        return self.elbow_move is None and self.last is not None and self.last.at_target
+
+    # -- commands ---------------------------------------------------------------------------
+    def track(self, q: np.ndarray) -> np.ndarray:
+        """Move to joints q (clamped into the generator's margins); returns the joints aimed at."""
+        self._touched()
+        self.elbow_move = None
+        self._target = self.gen.set_target(q)
+        return self._target
+
+    def elbow(self, T: np.ndarray, z4: float, q_end: np.ndarray) -> bool:
+        """Move the elbow to z4 with the tool held at T; ``q_end`` is the IK solution there.
+
+        Starts a self-motion path if the arm is at rest at T, or re-aims the running one if it
+        holds the same T. False (nothing changes) otherwise: the caller refuses the command.
+        """
+        self._touched()
+        T = np.asarray(T, dtype=float)
+        move = self.elbow_move
+        if move is not None and np.abs(move.T - T).max() < SAME_POSE:
+            move.retarget(z4)
+        elif self.at_rest and np.abs(self.arm.fk(self.gen.joints) - T).max() < 1e-6:
+            self.elbow_move = ElbowMove(self.gen, T, self.gen.joints, z4)
+        else:
+            return False
+        self._target = np.asarray(q_end, dtype=float).copy()
+        self.stopped_reason = None
+        return True
+
+    def hold(self) -> None:
+        """A jerk-limited stop where the arm is; an elbow path brakes on its manifold, so the
+        tool stays where it is held."""
+        self._touched()
+        if self.elbow_move is not None and self.gen.mode != ESTOP:
+            self.elbow_move.stop()
+            self._target = self.gen.joints.copy()
+            return
+        self.gen.hold()
+
+    def estop(self) -> None:
+        """Freeze at once (latched until ``release``)."""
+        self._touched()
+        self.elbow_move = None
+        self.gen.estop()
+        self._target = self.gen.joints.copy()
+
+    def release(self) -> None:
+        """Leave e-stop: at rest where it froze, holding."""
+        self._touched()
+        self.gen.release()
+        self._target = self.gen.joints.copy()
+
+    def reset(self, q: np.ndarray) -> None:
+        """Start again at rest from configuration q (the controller's measured state)."""
+        self._touched()
+        self.elbow_move = None
+        self.gen.reset(q)
+        self._target = self.gen.joints.copy()
+
+    def _touched(self) -> None:
+        self._quiet = False
+        self.version += 1
+
+    # -- the tick ---------------------------------------------------------------------------
+    def step(self) -> Setpoint:
+        """Advance one tick: the elbow path if one runs, else ordinary tracking.
+
+        At rest with nothing commanded since, the tick is the last one again (the same
+        object): the generator would compute exactly that, and an idle stream costs little.
+        """
+        if self._quiet:
+            return self.last
+        move = self.elbow_move
+        if move is None or self.gen.mode == ESTOP:
+            sp = self.gen.step()
+        else:
+            try:
+                sp = self.gen.follow(move.step())
+            except ValueError as exc:
+                # Stop on the manifold (a braking stop in actuator space would move the tool).
+                log.warning("elbow move stopped: %s", exc)
+                self.stopped_reason = str(exc)
+                move.done = True
+                sp = None
+            if move.done:
+                self.elbow_move = None
+                self.gen.reset(move.q)  # at rest where the path ended (residual speed ~1e-6)
+                self._target = self.gen.set_target(move.q)
+                if sp is None:
+                    sp = self.gen.step()
+        self.last = sp
+        self._quiet = sp.at_target and self.elbow_move is None and not sp.clamped
+        return sp
