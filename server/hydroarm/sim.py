@@ -9,6 +9,7 @@ than its watchdog, or on e-stop, it holds: valves closed, only leakage moves the
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -168,3 +169,71 @@ class SimulatedController:
                 self._stop.wait(delay)
             else:
                 next_t = time.monotonic()
+
+
+def _sim_main(conn, robot: str, config_json: str, settings: SimSettings, log_level: str) -> None:
+    """The simulator in a process of its own, until the parent closes the pipe (or dies)."""
+    import os
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops it, after the dashboard
+
+    logging.basicConfig(level=log_level.upper(),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    from . import load_robot
+
+    sim = SimulatedController(load_robot(robot), zenoh.Config.from_json5(config_json),
+                              settings).start()
+    conn.send("ready")
+    with contextlib.suppress(EOFError, OSError):
+        conn.recv()
+    sim.stop()
+    logging.shutdown()
+    os._exit(0)
+
+
+class SimProcess:
+    """The built-in simulated controller as its own process: like a real controller, another
+    Zenoh peer, and nothing it does takes the interpreter from the dashboard."""
+
+    def __init__(self, robot: str, config_json: str, settings: SimSettings = SimSettings(),
+                 log_level: str = "INFO"):
+        self._args = (robot, config_json, settings, log_level)
+        self._proc = None
+        self._conn = None
+
+    def start(self, timeout: float = 30.0) -> SimProcess:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_sim_main, args=(child, *self._args),
+                                 name="hydroarm-sim", daemon=True)
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(timeout):
+            self._proc.kill()
+            raise RuntimeError("the simulated controller did not start")
+        self._conn.recv()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        if self._proc is None:
+            return
+        self._conn.close()
+        self._proc.join(timeout)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(2.0)
+        self._proc = None
+
+    def kill(self) -> None:
+        """Die like a crashed controller (SIGKILL): no goodbye, the token just vanishes."""
+        if self._proc is not None:
+            self._proc.kill()
+            self._proc.join(2.0)
+            self._proc = None
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None

@@ -1,0 +1,407 @@
+"""The stream node: the one publisher of setpoints, in a process of its own.
+
+Every tick (``rate_hz``) it steps the ``Commander`` (lease lapse, controller silence, then the
+``Tracker``) and publishes ``setpoint/joints`` and ``setpoint/actuators`` with the same ``seq``
+and ``stamp_ns``. It computes each setpoint just before its deadline and publishes at the
+deadline, so the publish time does not wander with the cost of the computation. It also
+holds the e-stop latch (any Zenoh peer may raise it on ``estop``), watches the controller
+(liveliness + ``state``), publishes the audit ``events`` and takes commands from the front
+over a pipe. If the front goes away the arm holds, then the node ends.
+
+``seq`` counts scheduled ticks: a stall that skips ticks shows as a gap (and in the
+``skipped_ticks`` counter), it is never hidden.
+"""
+
+from __future__ import annotations
+
+import collections
+import gc
+import logging
+import math
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from .. import bus, load_robot
+from ..command import Code, Commander, Outcome
+from ..motion import ESTOP, HOLD, Setpoint, Tracker
+from .protocol import StreamSettings
+
+log = logging.getLogger("hydroarm.stream")
+
+#: After a stall the stream publishes the ticks it owes back to back, up to this much; beyond
+#: it the ticks are skipped (seq jumps, ``skipped_ticks`` counts them).
+MAX_CATCH_UP_S = 0.05
+#: How long before a deadline the setpoint of that tick is computed (at most this fraction
+#: of a period): publishing at the deadline then costs only the put.
+COMPUTE_LEAD_S = 0.0015
+COMPUTE_LEAD_FRACTION = 0.8
+
+
+class _Mailbox:
+    """Replies (in order) and the newest status, sent by one thread so that a front that
+    does not read can only ever block that thread, never the tick."""
+
+    def __init__(self, conn):
+        self._conn = conn
+        self._cv = threading.Condition()
+        self._replies: collections.deque = collections.deque()
+        self._status: dict | None = None
+        self.closed = False
+
+    def reply(self, msg: tuple) -> None:
+        with self._cv:
+            self._replies.append(msg)
+            self._cv.notify()
+
+    def status(self, status: dict) -> None:
+        with self._cv:
+            self._status = status
+            self._cv.notify()
+
+    def close(self) -> None:
+        with self._cv:
+            self.closed = True
+            self._cv.notify()
+
+    def run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._replies and self._status is None and not self.closed:
+                    self._cv.wait()
+                if self.closed and not self._replies:
+                    return
+                replies, self._replies = list(self._replies), collections.deque()
+                status, self._status = self._status, None
+            try:
+                for msg in replies:
+                    self._conn.send(msg)
+                if status is not None:
+                    self._conn.send(("status", status))
+            except (OSError, EOFError, BrokenPipeError):
+                return  # the front is gone; the reader notices and holds
+
+
+class StreamNode:
+    """Zenoh, the commander and the tick loop of one robot's setpoint stream."""
+
+    def __init__(self, settings: StreamSettings, conn, scheduling: str = ""):
+        self.settings = settings
+        self.conn = conn
+        self.scheduling = scheduling
+        self.arm = arm = load_robot(settings.robot)
+        self.rate_hz = float(settings.rate_hz)
+        self.dt = 1.0 / self.rate_hz
+        self.name = settings.name
+        self.lock = threading.Lock()
+        self.tracker = Tracker(arm, self.rate_hz, arm.home)
+        self.commander = Commander(arm, self.tracker, lease_ttl_s=settings.lease_ttl_s,
+                                   controller_timeout_s=settings.controller_timeout_s,
+                                   name=settings.name)
+        self.stats = {"ticks": 0, "late_ticks": 0, "skipped_ticks": 0, "max_late_s": 0.0,
+                      "clamps": 0, "started_ns": time.time_ns()}
+        self._intervals = collections.deque(maxlen=max(100, int(self.rate_hz)))
+        self._stop = threading.Event()
+        self._front_gone = False
+        self._seq = 0
+        self._last: tuple[int, int, Setpoint] | None = None
+        self._encoded: tuple[Setpoint, str, str] | None = None
+        self._status_every = max(1, round(self.rate_hz / settings.status_hz))
+        self.mailbox = _Mailbox(conn)
+        robot = arm.id
+        self.session = s = bus.open_session(zenoh.Config.from_json5(settings.zenoh_config_json))
+        self._pub_joints = bus.publisher(s, bus.key(robot, "setpoint/joints"))
+        self._pub_actuators = bus.publisher(s, bus.key(robot, "setpoint/actuators"))
+        self._pub_estop = bus.publisher(s, bus.key(robot, "estop"))
+        self._pub_events = s.declare_publisher(bus.key(robot, "events"),
+                                               encoding=zenoh.Encoding.APPLICATION_JSON,
+                                               congestion_control=zenoh.CongestionControl.BLOCK)
+        self._subs = [
+            s.declare_subscriber(bus.key(robot, "state"), self._on_state),
+            s.declare_subscriber(bus.key(robot, "estop"), self._on_estop),
+            s.liveliness().declare_subscriber(bus.key(robot, "alive/controller"),
+                                              self._on_controller_alive, history=True),
+        ]
+        self._token = s.liveliness().declare_token(bus.key(robot, "alive/dashboard"))
+        pos_units, _ = bus.actuator_units(arm.actuator_kinds)
+        self._templates = (
+            bus.setpoint_template(robot=robot, kind="joints", names=arm.joint_names,
+                                  units=["rad"] * arm.dof),
+            bus.setpoint_template(robot=robot, kind="actuators", names=arm.actuator_names,
+                                  units=pos_units, actuator_kinds=arm.actuator_kinds),
+        )
+
+    # -- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = bus.decode(sample.payload.to_bytes())
+            q = np.asarray(msg["joints"]["position"], dtype=float)
+            if q.shape != (self.arm.dof,) or not np.all(np.isfinite(q)):
+                raise ValueError("bad joints")
+        except (ValueError, KeyError, TypeError) as exc:
+            log.warning("ignored a malformed controller state: %s", exc)
+            return
+        with self.lock:
+            self.commander.on_controller_state(msg, time.monotonic())
+
+    def _on_controller_alive(self, sample: zenoh.Sample) -> None:
+        with self.lock:
+            self.commander.on_controller_token(sample.kind == zenoh.SampleKind.PUT,
+                                               time.monotonic())
+
+    def _on_estop(self, sample: zenoh.Sample) -> None:
+        """Any peer may raise the e-stop; only a reset through the commander releases it."""
+        try:
+            msg = bus.decode(sample.payload.to_bytes())
+        except ValueError:
+            return
+        if msg.get("active") is True and msg.get("source") != self.name:
+            relayed = msg.get("dashboard") is not None  # a press our front (or another) relays
+            source = str(msg.get("source", "?"))[:200]
+            with self.lock:
+                self.commander.estop(str(msg.get("reason", "remote e-stop"))[:200],
+                                     source if relayed else f"zenoh {source}", bus.now_ns(),
+                                     record_repeat=False, press=_press_id(msg))
+
+    # -- commands from the front (the reader thread) ---------------------------------------
+    def _serve_front(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.conn.recv()
+            except (EOFError, OSError):
+                self._on_front_gone()
+                return
+            if not (isinstance(msg, tuple) and len(msg) == 4 and msg[0] == "call"):
+                log.warning("ignored a malformed message from the front")
+                continue
+            _, call_id, op, kwargs = msg
+            try:
+                result, status = self._handle(op, kwargs)
+            except Exception as exc:  # a bad call must never take the stream down
+                log.exception("front call %s failed", op)
+                result = Outcome.refused(Code.BAD_INPUT, f"{type(exc).__name__}: {exc}")
+                status = None
+            # The status after the call travels with the answer: the caller's next look at the
+            # state already shows what its command did.
+            self.mailbox.reply(("reply", call_id, result, status))
+
+    def _handle(self, op: str, kw: dict):
+        now = time.monotonic()
+        c = self.commander
+        with self.lock:
+            if op == "take":
+                out = c.take(kw["holder"], kw["source"], now, bool(kw.get("force")))
+            elif op == "renew":
+                out = c.renew(kw.get("lease"), kw["source"], now)
+            elif op == "release":
+                out = c.release(kw.get("lease"), kw["source"], now)
+            elif op == "target":
+                out = c.target_joints(kw["joints"], kw.get("lease"), kw["source"], now,
+                                      kw.get("kind", "target"))
+            elif op == "elbow":
+                out = c.elbow(kw["pose"], kw["elbow"], kw["joints"], kw.get("lease"),
+                              kw["source"], now)
+            elif op == "hold":
+                out = c.hold(kw.get("reason", "hold requested"), kw["source"])
+            elif op == "estop":
+                c.estop(str(kw.get("reason", "operator"))[:200], kw["source"], bus.now_ns(),
+                        press=kw.get("press"))
+                out = Outcome(Code.OK, "e-stop latched")
+            elif op == "check":
+                out = c.lease_check(kw.get("lease"), now) or Outcome(Code.OK)
+            elif op == "reset_estop":
+                out = c.reset_estop(kw.get("lease"), kw["source"], now)
+            elif op == "stop":
+                c.hold("the dashboard is stopping", kw.get("source", "front"))
+                self._stopping_t = now
+                out = Outcome(Code.OK, "stopping with a hold")
+            else:
+                out = Outcome.refused(Code.BAD_INPUT, f"unknown op {op!r}")
+            status = self._status(now)
+        return out, status
+
+    def _on_front_gone(self) -> None:
+        with self.lock:
+            if not self._front_gone:
+                self._front_gone = True
+                lease = self.commander.lease
+                lease.expire(math.inf)  # nobody can renew it any more
+                self.commander.hold("the dashboard's front process went away", "stream")
+                self._stopping_t = time.monotonic()
+
+    # -- status for the front ----------------------------------------------------------------
+    def _status(self, now: float) -> dict:
+        """Everything the front shows (called with the lock held)."""
+        c, arm = self.commander, self.arm
+        last = self._last
+        setpoint = None
+        if last is not None:
+            seq, stamp, sp = last
+            setpoint = {
+                "seq": seq, "stamp_ns": stamp, "mode": sp.mode, "at_target": sp.at_target,
+                "joints": {"names": list(arm.joint_names), "position": sp.joints.tolist(),
+                           "velocity": sp.joint_velocity.tolist()},
+                "actuators": {"names": list(arm.actuator_names),
+                              "position": sp.actuators.tolist(),
+                              "velocity": sp.actuator_velocity.tolist()},
+            }
+        window = self._intervals
+        rate = len(window) / sum(window) if len(window) > 2 and sum(window) > 0 else 0.0
+        info = c.lease.info(now)
+        target = self.tracker.target
+        return {
+            "robot": arm.id, "name": self.name, "controller_online": c.controller.online,
+            "estop": c.estop_latch.to_dict(), "mode": c.mode, "standby": c.standby,
+            "rate_hz": self.rate_hz, "measured_rate_hz": rate,
+            "lease": {**info.to_dict(), "digest": info.digest},
+            "target": {"joints": target.tolist(), "version": self.tracker.version,
+                       "elbow": float(arm.elbow(target)) if arm.redundant else None,
+                       "elbow_move": self.tracker.elbow_move is not None},
+            "setpoint": setpoint, "feedback": c.controller.feedback,
+            "stream": {**self.stats, "refused": c.stats.refused, "accepted": c.stats.accepted,
+                       "lease_lapses": c.stats.lease_lapses, "scheduling": self.scheduling,
+                       "pid": _pid()},
+        }
+
+    # -- the tick loop ---------------------------------------------------------------------
+    def _compute(self, now: float) -> tuple[Setpoint, list, bool]:
+        with self.lock:
+            sp = self.commander.tick(now)
+            events = self.commander.take_events() if self.commander.pending_events else []
+            estop_changed, self.commander.estop_changed = self.commander.estop_changed, False
+        return sp, events, estop_changed
+
+    def _encode(self, sp: Setpoint) -> tuple[str, str]:
+        cached = self._encoded
+        if cached is not None and cached[0] is sp:  # at rest the tracker returns the same one
+            return cached[1], cached[2]
+        tj, ta = self._templates
+        j = tj.fill(sp.mode, sp.joints, sp.joint_velocity)
+        a = ta.fill(sp.mode, sp.actuators, sp.actuator_velocity)
+        self._encoded = (sp, j, a)
+        return j, a
+
+    def _publish_events(self, events) -> None:
+        robot = self.arm.id
+        for ev in events:
+            (log.warning if not ev.accepted or ev.kind.startswith("estop") else log.info)(
+                "%s", ev.log_line())
+            try:
+                self._pub_events.put(ev.encode(robot))
+            except zenoh.ZError as exc:
+                log.error("could not publish an event: %s", exc)
+
+    def _publish_estop(self) -> None:
+        e = self.commander.estop_latch
+        try:
+            self._pub_estop.put(bus.encode_estop(robot=self.arm.id, active=e.active,
+                                                 reason=e.reason, source=self.name))
+        except zenoh.ZError as exc:
+            log.error("could not publish the e-stop: %s", exc)
+
+    def run(self) -> None:
+        reader = threading.Thread(target=self._serve_front, name="stream-front", daemon=True)
+        sender = threading.Thread(target=self.mailbox.run, name="stream-mailbox", daemon=True)
+        sys.setswitchinterval(0.0005)  # a Zenoh callback never keeps the tick waiting long
+        self._stopping_t: float | None = None
+        sender.start()
+        self.conn.send(("ready", {"pid": _pid(), "scheduling": self.scheduling}))
+        reader.start()
+        gc.collect()
+        gc.freeze()  # what exists now (modules, the model) is never scanned again
+        log.info("streaming %s setpoints at %.0f Hz (%s)", self.arm.id, self.rate_hz,
+                 self.scheduling)
+        try:
+            self._loop()
+        finally:
+            self._close()
+            sender.join(2.0)  # the last replies (the answer to "stop") reach the front
+
+    def _loop(self) -> None:
+        dt = self.dt
+        lead = min(COMPUTE_LEAD_S, COMPUTE_LEAD_FRACTION * dt)
+        t0 = time.perf_counter() + dt
+        tick = 0
+        last_estop_pub = 0.0
+        last_pub = None
+        while True:
+            deadline = t0 + tick * dt
+            _sleep_until(deadline - lead)
+            now = time.monotonic()
+            sp, events, estop_changed = self._compute(now)
+            j, a = self._encode(sp)
+            _sleep_until(deadline)
+            stamp = bus.now_ns()
+            seq = tick + 1
+            self._pub_joints.put(j % (seq, stamp))
+            self._pub_actuators.put(a % (seq, stamp))
+            t_pub = time.perf_counter()
+            late = t_pub - deadline
+            st = self.stats
+            st["ticks"] += 1
+            st["clamps"] += int(sp.clamped)
+            if late > 0.5 * dt:
+                st["late_ticks"] += 1
+            if late > st["max_late_s"]:
+                st["max_late_s"] = late
+            if last_pub is not None:
+                self._intervals.append(t_pub - last_pub)
+            last_pub = t_pub
+            self._last = (seq, stamp, sp)
+            self._seq = seq
+            if events:
+                self._publish_events(events)
+            latched = self.commander.estop_latch.active
+            if estop_changed or (latched and now - last_estop_pub > 1.0):
+                self._publish_estop()
+                last_estop_pub = now
+            if tick % self._status_every == 0:
+                with self.lock:
+                    status = self._status(now)
+                self.mailbox.status(status)
+            if self._stopping_t is not None and (self._at_rest(sp) or now - self._stopping_t
+                                                 > 2.0):
+                log.info("stream stopped with a hold")
+                return
+            tick += 1
+            behind = int((time.perf_counter() - t0) / dt) - tick
+            if behind * dt > MAX_CATCH_UP_S:  # stalled: skip ahead rather than burst, say so
+                tick += behind
+                st["skipped_ticks"] += behind
+
+    @staticmethod
+    def _at_rest(sp: Setpoint) -> bool:
+        return sp.mode in (HOLD, ESTOP) and bool(np.all(np.abs(sp.actuator_velocity) < 1e-9))
+
+    def _close(self) -> None:
+        self._stop.set()
+        try:
+            self._token.undeclare()
+            for sub in self._subs:
+                sub.undeclare()
+        finally:
+            self.session.close()
+        self.mailbox.close()
+
+
+def _press_id(msg: dict) -> str | None:
+    press = msg.get("press")
+    return str(press)[:64] if press is not None else None
+
+
+def _pid() -> int:
+    import os
+
+    return os.getpid()
+
+
+def _sleep_until(t: float) -> None:
+    """Sleep until perf_counter() reaches t (the process's timer slack is 1 ns: plain sleeps
+    are precise, and a SCHED_FIFO process must not spin)."""
+    remaining = t - time.perf_counter()
+    while remaining > 0:
+        time.sleep(remaining)
+        remaining = t - time.perf_counter()
