@@ -1,10 +1,15 @@
-"""Wiring: `hydroarm serve` (dashboard, REST, stream, built-in simulator) and `hydroarm sim`."""
+"""Wiring: `hydroarm serve` (dashboard, REST, stream, built-in simulator) and `hydroarm sim`.
+
+The program's entry points own the process-wide settings: the stream process sets its own
+scheduling (``hydroarm.stream.process``); nothing here changes the interpreter of the front.
+"""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
 import logging
+import os
 import signal
 import threading
 import time
@@ -23,7 +28,24 @@ def add_commands(sub) -> None:
     p.add_argument("--no-sim", action="store_true",
                    help="don't start the built-in simulated controller")
     p.add_argument("--no-console", action="store_true", help="REST and stream only, no 3D view")
-    p.add_argument("--viser-port", type=int, default=8080, help="3D view websocket port")
+    p.add_argument("--viser-port", type=int, default=0,
+                   help="loopback port of the 3D view's own server (default: any free one); "
+                        "browsers reach it only through the console page")
+    p.add_argument("--token", default=None,
+                   help="access token (default: $HYDROARM_TOKEN, else a random one, printed)")
+    p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
+                   help="a Host name browsers may use besides the bound address and "
+                        "localhost (repeatable)")
+    p.add_argument("--lease-ttl", type=float, default=5.0,
+                   help="the control lease lapses after this many s without a command or "
+                        "renewal (default 5)")
+    p.add_argument("--controller-timeout", type=float, default=1.0,
+                   help="hold when the controller's state is older than this, s (default 1)")
+    p.add_argument("--stream-cpu", default="auto",
+                   help="CPU for the stream process: auto (the last one, with 2 or more), "
+                        "none, or a number")
+    p.add_argument("--stream-scheduling", default="auto", choices=("auto", "fifo", "nice", "none"),
+                   help="stream priority: auto = SCHED_FIFO if permitted, else nice -10")
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("sim", help="the simulated hydraulic controller alone")
@@ -77,52 +99,79 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stream_cpu(value: str) -> int | str | None:
+    if value == "auto":
+        return "auto"
+    if value == "none":
+        return None
+    try:
+        return int(value)
+    except ValueError:
+        raise SystemExit(f"--stream-cpu must be auto, none or a CPU number, got {value!r}") \
+            from None
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     import uvicorn
 
     from . import bus, load_robot
     from .api import create_app
-    from .service import ControlService
-    from .sim import SimulatedController
+    from .api.auth import AccessPolicy, new_token
+    from .dashboard import Dashboard
+    from .sim import SimProcess
+    from .stream.client import StreamError
+    from .stream.protocol import stream_zenoh_config
 
     _logging(args.log_level)
     arm = load_robot(args.robot)
     listen = args.zenoh_listen or ([] if args.zenoh_config else [DEFAULT_ZENOH])
     cfg = bus.session_config(listen=listen, connect=args.zenoh_connect,
                              config_file=args.zenoh_config)
-    service = ControlService(arm, cfg, rate_hz=args.rate)
-    sim = None
+    token = args.token or os.environ.get("HYDROARM_TOKEN") or new_token()
+    dashboard = Dashboard(arm, cfg, rate_hz=args.rate, lease_ttl_s=args.lease_ttl,
+                          controller_timeout_s=args.controller_timeout,
+                          stream_cpu=_stream_cpu(args.stream_cpu),
+                          scheduling=args.stream_scheduling, log_level=args.log_level)
     try:
-        service.start()
-    except RuntimeError as exc:
+        dashboard.start()
+    except (RuntimeError, StreamError) as exc:
         log.error("%s (is another hydroarm or Zenoh peer using %s?)", exc, listen)
         return 1
-    console = None
+    sim = console = None
     try:
         if not args.no_sim:
             if not listen:
                 log.error("the built-in simulator needs a --zenoh-listen endpoint to join")
                 return 1
-            sim_cfg = bus.session_config(listen=[], connect=[listen[0]])
-            sim = SimulatedController(arm, sim_cfg).start()
+            sim = SimProcess(str(arm.model.path), stream_zenoh_config(str(cfg)),
+                             log_level=args.log_level).start()
         if not args.no_console:
             from .console import Console
-            console = Console(service, host=args.host, port=args.viser_port).start()
-        app = create_app(service, console)
+            console = Console(dashboard, port=args.viser_port).start()
+        policy = AccessPolicy(token, args.port, args.host, tuple(args.allowed_host))
+        app = create_app(dashboard, console, policy=policy)
         server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port,
                                                log_level="warning"))
         log.info("robot %s; Zenoh listening on %s; simulator %s", arm.id, listen or "(config)",
                  "built in" if sim else "external (--no-sim)")
-        url = f"http://{args.host}:{args.port}/"
-        log.info("console: %s   REST docs: %sdocs   (ready in %.1f s)", url, url,
-                 time.monotonic() - t0)
+        shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+        url = f"http://{shown}:{args.port}/"
+
+        def announce() -> None:  # once the port really listens: the URL works when printed
+            while not server.started and not server.should_exit:
+                time.sleep(0.02)
+            if server.started:
+                log.info("console: %s?token=%s   REST docs: %sdocs   (ready in %.1f s)", url,
+                         token, url, time.monotonic() - t0)
+
+        threading.Thread(target=announce, name="hydroarm-announce", daemon=True).start()
         with contextlib.suppress(KeyboardInterrupt):  # uvicorn re-raises SIGINT after shutdown
             server.run()
     finally:
         if console is not None:
             console.stop()
-        service.stop()
+        dashboard.stop()
         if sim is not None:
             sim.stop()
     return 0

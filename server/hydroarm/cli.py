@@ -7,8 +7,6 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     from . import load_robot
@@ -29,6 +27,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def _cmd_ik(args: argparse.Namespace) -> int:
     """One IK query from the command line, for scripts and a quick look."""
+    import numpy as np
+
     from . import PoseError, load_robot
     from .kinematics.rotations import pose_from_position
 
@@ -71,12 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--elbow", type=float, default=None, help="hrm7 elbow height z4 (m)")
     p.set_defaults(func=_cmd_ik)
 
-    try:
-        from .app import add_commands
-    except ImportError:  # the service layer is not there yet
-        pass
-    else:
-        add_commands(sub)
+    from .app import add_commands
+
+    add_commands(sub)
     return parser
 
 

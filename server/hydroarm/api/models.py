@@ -1,31 +1,25 @@
-"""REST API (FastAPI). Radians and metres everywhere; OpenAPI at /openapi.json, docs at /docs.
+"""The REST API's bodies (strict pydantic models) and answers (plain dicts).
 
-Malformed or non-finite input answers 422 with a message saying what is wrong; a target that
-can't be flown (out of reach, branch change, e-stop, controller offline) answers 409 with the
-reason. Neither ever reaches the setpoint stream.
+Radians and metres everywhere. Unknown fields, wrong shapes and non-finite numbers are refused
+(422) with a message naming what is wrong.
 """
 
 from __future__ import annotations
 
-import logging
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse, RedirectResponse
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .kinematics.rotations import (
+from ..bus import actuator_units
+from ..kinematics.rotations import (
     PoseError,
     check_pose,
     matrix_to_quat,
     matrix_to_zyz,
     pose_from_position,
 )
-from .robot import Robot
-from .service import ControlService
-
-log = logging.getLogger("hydroarm.api")
+from ..robot import Robot
 
 MAX_BATCH = 100_000
 
@@ -122,8 +116,10 @@ class TargetBody(Strict):
     """Either a ``pose`` (with an optional ``elbow``) or ``joints``."""
 
     pose: Pose | None = None
-    elbow: Finite | None = Field(None, description="hrm7: hold this elbow height z4 (m); "
-                                                   "null: least joint motion")
+    elbow: Finite | None = Field(None, description="hrm7: hold this elbow height z4 (m) at the "
+                                                   "end; null: least joint motion. To move "
+                                                   "the elbow with the tool held still, use "
+                                                   "POST /api/elbow")
     joints: list[Finite] | None = Field(None, description="rad")
 
     @model_validator(mode="after")
@@ -135,8 +131,23 @@ class TargetBody(Strict):
         return self
 
 
+class ElbowBody(Strict):
+    elbow: Finite = Field(..., description="hrm7 elbow height z4 (m): moved along the "
+                                           "self-motion manifold, the tool held still")
+
+
 class EstopBody(Strict):
     reason: str = Field("operator", max_length=200)
+
+
+class HoldBody(Strict):
+    reason: str = Field("hold requested", max_length=200)
+
+
+class ControlBody(Strict):
+    holder: str | None = Field(None, max_length=80, description="a name for who holds the "
+                                                                "lease (shown to others)")
+    force: bool = Field(False, description="take the lease over from its holder (logged)")
 
 
 def pose_dict(T: np.ndarray) -> dict:
@@ -146,7 +157,7 @@ def pose_dict(T: np.ndarray) -> dict:
 
 
 def robot_dict(arm: Robot) -> dict:
-    units, _ = _units(arm)
+    units, _ = actuator_units(arm.actuator_kinds)
     actuators = []
     for i, name in enumerate(arm.actuator_names):
         actuators.append({
@@ -170,118 +181,9 @@ def robot_dict(arm: Robot) -> dict:
     return out
 
 
-def _units(arm: Robot) -> tuple[list[str], list[str]]:
-    pos = ["rad" if k == "rotary" else "m" for k in arm.actuator_kinds]
-    return pos, [u + "/s" for u in pos]
-
-
-def _finite_joints(arm: Robot, joints: list[float]) -> np.ndarray:
+def joints_array(arm: Robot, joints: list[float]) -> np.ndarray:
+    """A validated body's joints as an array of the arm's length (PoseError -> 422)."""
     q = np.asarray(joints, dtype=float)
     if q.shape != (arm.dof,):
         raise PoseError(f"{arm.id} has {arm.dof} joints, got {q.size}")
     return q
-
-
-def create_app(service: ControlService, console: Any = None) -> FastAPI:
-    """The FastAPI app over one running service (and optionally the 3D console)."""
-    arm = service.arm
-    app = FastAPI(title="hydroarm", version="0.1.0",
-                  description="REST API of the hydroarm teleoperation dashboard. Radians and "
-                              "metres everywhere.")
-
-    @app.exception_handler(PoseError)
-    async def _pose_error(_: Request, exc: PoseError) -> JSONResponse:
-        return JSONResponse(status_code=422, content={"detail": str(exc)})
-
-    @app.exception_handler(ValueError)
-    async def _value_error(_: Request, exc: ValueError) -> JSONResponse:
-        return JSONResponse(status_code=422, content={"detail": str(exc)})
-
-    @app.get("/healthz")
-    def healthz() -> dict:
-        last = service.last_setpoint()
-        return {"status": "ok", "robot": arm.id, "controller_online": service.controller_online,
-                "estop": service.estop_active, "seq": last[0] if last else 0}
-
-    @app.get("/api/robot")
-    def robot() -> dict:
-        return robot_dict(arm)
-
-    @app.post("/api/fk")
-    def fk(body: JointsBody) -> dict:
-        q = _finite_joints(arm, body.joints)
-        out = {"pose": pose_dict(arm.fk(q)), "actuators": arm.actuators(q).tolist(),
-               "within_limits": bool(arm.within_limits(q))}
-        if arm.redundant:
-            out["elbow"] = float(arm.elbow(q))
-        return out
-
-    @app.post("/api/ik")
-    def ik(body: IkBody) -> dict:
-        T = body.pose.to_matrix()
-        seed = None if body.seed is None else _finite_joints(arm, body.seed)
-        sols, branches = arm.ik_branches(T, body.elbow)
-        if seed is not None and len(sols):
-            order = np.argsort(arm.distance(sols, seed))
-            sols, branches = sols[order], branches[order]
-        solutions = []
-        for q, b in zip(sols, branches, strict=True):
-            s = {"joints": q.tolist(), "actuators": arm.actuators(q).tolist(), "branch": int(b)}
-            if arm.redundant:
-                s["elbow"] = float(arm.elbow(q))
-            solutions.append(s)
-        reason = None
-        if not solutions:
-            reason = "out of reach: no solution inside the joint and actuator limits"
-            if arm.redundant and body.elbow is not None:
-                reason += " at this elbow height"
-        out: dict[str, Any] = {"reachable": bool(solutions), "solutions": solutions,
-                               "reason": reason}
-        if arm.redundant and body.elbow_range:
-            out["elbow_range"] = [list(iv) for iv in arm.elbow_range(T)]
-        return out
-
-    @app.post("/api/ik/batch")
-    def ik_batch(body: IkBatchBody) -> dict:
-        Ts = body.to_matrices()
-        sols, idx = arm.ik_batch(Ts, body.elbows)
-        reachable = np.zeros(len(Ts), dtype=bool)
-        reachable[idx] = True
-        return {"count": len(Ts), "reachable": reachable.tolist(), "pose_index": idx.tolist(),
-                "joints": sols.tolist(),
-                "actuators": arm.actuators(sols).tolist() if len(sols) else []}
-
-    @app.get("/api/state")
-    def state() -> dict:
-        return service.snapshot()
-
-    @app.post("/api/target", responses={409: {"description": "target refused, with the reason"}})
-    def target(body: TargetBody):
-        if body.joints is not None:
-            res = service.set_target_joints(_finite_joints(arm, body.joints))
-        else:
-            res = service.set_target_pose(body.pose.to_matrix(), body.elbow)
-        if not res.accepted:
-            return JSONResponse(status_code=409, content={"accepted": False,
-                                                          "reason": res.reason})
-        return {"accepted": True, "joints": res.joints.tolist(), "elbow": res.elbow,
-                "reason": None}
-
-    @app.post("/api/estop")
-    def estop(body: EstopBody | None = None) -> dict:
-        service.estop(body.reason if body else "operator", "rest")
-        return {"estop": service.snapshot()["estop"]}
-
-    @app.post("/api/estop/reset")
-    def estop_reset() -> dict:
-        released = service.reset_estop()
-        return {"released": released, "estop": service.snapshot()["estop"]}
-
-    if console is not None:
-        console.mount(app)
-    else:
-        @app.get("/", include_in_schema=False)
-        def index() -> RedirectResponse:
-            return RedirectResponse("/docs")
-
-    return app
