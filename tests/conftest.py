@@ -118,10 +118,20 @@ class Recorder:
         self.session.close()
 
 
-class Stack:
-    """hydroarm's service, the simulated controller, the REST app over HTTP, and a recorder."""
+TOKEN = "test-token-0123456789"
 
-    def __init__(self, robot: str, rate_hz: float = 200.0, console: bool = False):
+
+class Stack:
+    """hydroarm's dashboard (its stream in its own process), the simulated controller (its own
+    process), the REST app over HTTP (with the token, Host and Origin checks), and a recorder.
+
+    ``http`` carries the token; ``lease`` is a control lease the stack took for the tests
+    (``post`` sends it), with a long ttl so that waiting for an arrival does not lapse it.
+    """
+
+    def __init__(self, robot: str, rate_hz: float = 200.0, console: bool = False,
+                 lease_ttl_s: float = 120.0, controller_timeout_s: float = 1.0,
+                 sim: bool = True, take_lease: bool = True):
         import threading
         import time
 
@@ -130,22 +140,29 @@ class Stack:
 
         from hydroarm import bus, load_robot
         from hydroarm.api import create_app
-        from hydroarm.service import ControlService
+        from hydroarm.api.auth import AccessPolicy
+        from hydroarm.dashboard import Dashboard
 
         self.arm = load_robot(robot)
+        self.rate_hz = rate_hz
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.service = ControlService(self.arm, bus.session_config(listen=[self.endpoint]),
-                                      rate_hz=rate_hz).start()
+        self.config = bus.session_config(listen=[self.endpoint])
+        self.dashboard = Dashboard(self.arm, self.config, rate_hz=rate_hz,
+                                   lease_ttl_s=lease_ttl_s,
+                                   controller_timeout_s=controller_timeout_s).start()
         self.sim = None
-        self.start_sim()
+        if sim:
+            self.start_sim()
         self.console = None
         if console:
             from hydroarm.console import Console
 
-            self.console = Console(self.service, port=free_port()).start()
+            self.console = Console(self.dashboard).start()
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        app = create_app(self.service, self.console)
+        self.token = TOKEN
+        app = create_app(self.dashboard, self.console,
+                         policy=AccessPolicy(TOKEN, self.port, "127.0.0.1"))
         self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=self.port,
                                                     log_level="warning"))
         self._thread = threading.Thread(target=self.server.run, daemon=True)
@@ -153,27 +170,72 @@ class Stack:
         deadline = time.monotonic() + 10
         while not self.server.started and time.monotonic() < deadline:
             time.sleep(0.02)
-        self.http = httpx.Client(base_url=self.url, timeout=10)
+        self.http = httpx.Client(base_url=self.url, timeout=10, trust_env=False,
+                                 headers={"Authorization": f"Bearer {TOKEN}"})
         self.rec = Recorder(robot, self.endpoint)
-        self.wait(lambda: self.service.controller_online, 5, "controller online")
+        self.lease = None
+        if sim:
+            self.wait(lambda: self.dashboard.controller_online, 10, "controller online")
+        if take_lease:
+            self.take_lease()
+
+    def take_lease(self, holder: str = "tests", force: bool = True) -> str:
+        r = self.http.post("/api/control", json={"holder": holder, "force": force})
+        assert r.status_code == 200, r.text
+        self.lease = r.json()["lease"]
+        return self.lease
+
+    def post(self, path: str, json=None, lease: str | bool | None = True, **kw):
+        """POST with the token and (by default) the stack's lease."""
+        headers = dict(kw.pop("headers", {}))
+        if lease is True:
+            lease = self.lease
+        if lease:
+            headers["X-Hydroarm-Lease"] = lease
+        return self.http.post(path, json=json, headers=headers, **kw)
+
+    def state(self) -> dict:
+        return self.dashboard.snapshot()
+
+    def feedback(self) -> dict | None:
+        return self.state()["feedback"]
 
     def start_sim(self) -> None:
-        from hydroarm import bus
-        from hydroarm.sim import SimulatedController
+        from hydroarm.sim import SimProcess
+        from hydroarm.stream.protocol import stream_zenoh_config
 
-        self.sim = SimulatedController(
-            self.arm, bus.session_config(listen=[], connect=[self.endpoint])).start()
+        self.sim = SimProcess(str(self.arm.model.path), stream_zenoh_config(str(self.config)),
+                              log_level="WARNING").start()
 
     def stop_sim(self) -> None:
         self.sim.stop()
         self.sim = None
 
+    def kill_sim(self) -> None:
+        self.sim.kill()
+        self.sim = None
+
     def at_rest(self, tol: float = 1e-9) -> bool:
-        """The last setpoint is at rest (``at_target``) on the service's current target."""
-        snap = self.service.snapshot()
+        """The last setpoint is at rest (``at_target``) on the dashboard's current target."""
+        snap = self.state()
         sp = snap["setpoint"]
         return bool(sp and sp["at_target"] and np.abs(np.subtract(
-            sp["joints"]["position"], snap["target"]["aimed"])).max() < tol)
+            sp["joints"]["position"], snap["target"]["joints"])).max() < tol)
+
+    def reset(self, release: bool = False) -> None:
+        """Back to a known state for the next test: lease ours, e-stop clear, online, home
+        (and the lease given up again if ``release``: for a console to take)."""
+        self.take_lease()
+        if self.state()["estop"]["active"]:
+            assert self.post("/api/estop/reset").status_code == 200
+        self.wait(lambda: self.dashboard.controller_online, 10, "controller online")
+        r = self.post("/api/target", json={"joints": self.arm.home.tolist()})
+        assert r.status_code == 200, r.text
+        self.wait(self.at_rest, 30, "the arm home")
+        if release:
+            assert self.http.delete("/api/control", headers={
+                "X-Hydroarm-Lease": self.lease}).status_code == 200
+            self.lease = None
 
     @staticmethod
     def wait(cond, timeout: float, what: str) -> None:
@@ -193,6 +255,6 @@ class Stack:
         if self.console is not None:
             self.console.stop()
         self.rec.close()
-        self.service.stop()
+        self.dashboard.stop()
         if self.sim is not None:
             self.sim.stop()

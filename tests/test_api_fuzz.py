@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from conftest import Stack
@@ -25,6 +26,8 @@ def test_no_server_errors(fuzz_stack, tmp_path):
     exe = shutil.which("schemathesis") or str(Path(sys.executable).with_name("schemathesis"))
     res = subprocess.run(
         [exe, "run", f"{fuzz_stack.url}/openapi.json", "--checks", "not_a_server_error",
+         "--header", f"Authorization: Bearer {fuzz_stack.token}",
+         "--header", f"X-Hydroarm-Lease: {fuzz_stack.lease}",
          "--max-examples", "60", "--mode", "all", "--generation-deterministic",
          "--phases", "examples,coverage,fuzzing", "--workers", "1"],
         capture_output=True, text=True, timeout=600, cwd=tmp_path)
@@ -33,5 +36,5 @@ def test_no_server_errors(fuzz_stack, tmp_path):
     m = re.search(r"(\d+) generated, (\d+) passed", out)
     assert m and m.group(1) == m.group(2) and int(m.group(1)) >= 300, out[-2000:]
     # whatever the fuzzer sent, the stream stayed valid
-    last = fuzz_stack.service.last_setpoint()
-    assert last is not None and fuzz_stack.arm.within_limits(last[2].joints)
+    sp = fuzz_stack.state()["setpoint"]
+    assert sp is not None and fuzz_stack.arm.within_limits(np.array(sp["joints"]["position"]))

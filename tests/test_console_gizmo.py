@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from conftest import Stack
+from conftest import TOKEN, Stack
 from hydroarm.kinematics.rotations import quat_to_matrix
 
 GIZMO_SCALE = 0.3  # Console._build_scene: add_transform_controls(..., scale=0.3)
@@ -27,7 +27,7 @@ VIEWPORT = {"width": 1100, "height": 760}
 
 @pytest.fixture(scope="module")
 def stack() -> Iterator[Stack]:
-    s = Stack("hrm7", rate_hz=100.0, console=True)
+    s = Stack("hrm7", rate_hz=100.0, console=True, take_lease=False)
     yield s
     s.close()
 
@@ -36,15 +36,15 @@ def stack() -> Iterator[Stack]:
 
 # -- helpers -----------------------------------------------------------------------------------
 def go_home(stack: Stack) -> None:
-    """Target home and wait until the arm rests there (and the gizmo with it)."""
-    assert stack.service.set_target_joints(stack.arm.home).accepted
-    stack.wait(lambda: stack.at_rest(1e-6), 20, "the arm to rest at home")
+    """Target home and wait until the arm rests there (and the gizmo with it); nobody holds
+    the lease afterwards (for the console to take)."""
+    stack.reset(release=True)
     stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo to sit at the target")
 
 
 def gizmo_pose(stack: Stack) -> np.ndarray:
     """The gizmo's pose on the server, as a 4x4."""
-    g = stack.console.gizmo
+    g = stack.console.scene.gizmo
     T = np.eye(4)
     T[:3, :3] = quat_to_matrix(np.asarray(g.wxyz, dtype=float))
     T[:3, 3] = g.position
@@ -53,7 +53,7 @@ def gizmo_pose(stack: Stack) -> np.ndarray:
 
 def gizmo_error(stack: Stack) -> float:
     """Max-abs difference between the gizmo's pose and FK of the service's target."""
-    return float(np.abs(gizmo_pose(stack) - stack.arm.fk(stack.service.target_joints())).max())
+    return float(np.abs(gizmo_pose(stack) - stack.arm.fk(stack.dashboard.target_joints())).max())
 
 
 def translated(T: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -64,7 +64,7 @@ def translated(T: np.ndarray, d: np.ndarray) -> np.ndarray:
 
 
 def reachable(stack: Stack, T: np.ndarray) -> bool:
-    return stack.arm.solve_near(T, stack.service.target_joints()).ok
+    return stack.arm.solve_near(T, stack.dashboard.target_joints()).ok
 
 
 @dataclass(frozen=True)
@@ -143,37 +143,40 @@ def mouse_drag(page: Any, p0: np.ndarray, p1: np.ndarray, steps: int = 12) -> No
 
 # -- server side: the rules, no browser -------------------------------------------------------
 def test_gizmo_rules_on_the_server(stack):
-    console, service, arm = stack.console, stack.service, stack.arm
+    """The same path as a drag (``Console.gizmo_target``), without a browser: client 777 of a
+    tab that took control, client 778 of another tab, client None (no tab)."""
+    console, dashboard, arm = stack.console, stack.dashboard, stack.arm
     go_home(stack)
-    ok, _ = console.take_control(777)
-    assert ok and console.operator == 777
+    console.operators.connected(777, "tab-test-777")
+    console.operators.connected(778, "tab-test-778")
+    assert console.operators.take("tab-test-777", 777).accepted
     try:
-        T0 = arm.fk(service.target_joints())
+        T0 = arm.fk(dashboard.target_joints())
         T1, T2 = translated(T0, [0.0, 0.0, 0.02]), translated(T0, [0.0, 0.0, 0.04])
         assert reachable(stack, T1) and reachable(stack, T2)
         n0 = dict(console.stats)
 
         assert console.gizmo_target(777, T0, "start")
         assert console.gizmo_target(777, T1, "update")
-        assert np.abs(arm.fk(service.target_joints()) - T1).max() < 1e-6
+        assert np.abs(arm.fk(dashboard.target_joints()) - T1).max() < 1e-6
         stack.rec.clear()
         assert console.gizmo_target(777, T2, "update")
-        q_good = service.target_joints()
+        q_good = dashboard.target_joints()
         assert np.abs(arm.fk(q_good) - T2).max() < 1e-6
-        assert console.target_marker.color == GREEN
+        assert console.scene.marker.color == GREEN
 
         # out of reach: refused, the target stays, the marker turns red
         far = translated(T2, [5.0, 0.0, 0.0])
         assert not console.gizmo_target(777, far, "update")
-        assert np.array_equal(service.target_joints(), q_good)
-        assert console.target_marker.color == RED
+        assert np.array_equal(dashboard.target_joints(), q_good)
+        assert console.scene.marker.color == RED
         assert console.stats["gizmo_refused"] == n0["gizmo_refused"] + 1
         # the drag ends out of reach: the gizmo snaps back to the last accepted pose
         assert not console.gizmo_target(777, far, "end")
-        assert np.array_equal(service.target_joints(), q_good)
+        assert np.array_equal(dashboard.target_joints(), q_good)
         assert np.abs(gizmo_pose(stack) - T2).max() < 1e-6
-        assert console.target_marker.color == GREEN
-        assert np.allclose(console.target_marker.position, T2[:3, 3], atol=1e-6)
+        assert console.scene.marker.color == GREEN
+        assert np.allclose(console.scene.marker.position, T2[:3, 3], atol=1e-6)
         assert console.stats["gizmo_updates"] >= n0["gizmo_updates"] + 3  # (+1 if "end" counts)
 
         # the arm follows to the last accepted pose, in the setpoints a subscriber sees
@@ -183,13 +186,19 @@ def test_gizmo_rules_on_the_server(stack):
         z = arm.fk(Q)[:, 2, 3]
         assert z[-1] - z[0] > 0.015 and all(m["mode"] == "track" for m in stack.rec.joints)
 
-        # another client's gizmo events change nothing and count nothing
+        # another client's gizmo events change nothing: the authority refuses them (and
+        # records each refusal, naming the holder)
         n1 = dict(console.stats)
-        for phase in ("start", "update", "end"):
-            assert not console.gizmo_target(778, T0, phase)
+        n_refused = sum(1 for e in dashboard.events.recent(1000)
+                        if e["kind"] == "gizmo" and e["code"] == "no_lease")
+        assert console.gizmo_target(778, T0, "start")  # a drag start commands nothing
+        assert not console.gizmo_target(778, T0, "update")
         assert not console.gizmo_target(None, T0, "update")
-        assert np.array_equal(service.target_joints(), q_good)
-        assert console.stats["gizmo_updates"] == n1["gizmo_updates"]
+        assert np.array_equal(dashboard.target_joints(), q_good)
+        assert console.stats["gizmo_refused"] == n1["gizmo_refused"] + 2
+        stack.wait(lambda: sum(1 for e in dashboard.events.recent(1000) if e["kind"] == "gizmo"
+                               and e["code"] == "no_lease") == n_refused + 2, 5,
+                   "both refusals in the audit trail")
         assert np.abs(gizmo_pose(stack) - T2).max() < 1e-6  # snapped back, not moved
 
         # an accepted drag end leaves the gizmo at the new target (the UI loop re-places it)
@@ -198,26 +207,28 @@ def test_gizmo_rules_on_the_server(stack):
         assert console.gizmo_target(777, T1, "end")
         stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo at the new target")
     finally:
-        console.release_control(777)
+        console.operators.release("tab-test-777")
+        console.operators.disconnected(777)
+        console.operators.disconnected(778)
         go_home(stack)
 
 
 # -- in the browser: a real drag --------------------------------------------------------------
 def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
-    console, service, arm = stack.console, stack.service, stack.arm
+    console, dashboard, arm = stack.console, stack.dashboard, stack.arm
     go_home(stack)
     ctx = browser.new_context(viewport=VIEWPORT)
     attempts: list[str] = []
     try:
         pg = ctx.new_page()
-        pg.goto(stack.url + "/")
+        pg.goto(f"{stack.url}/?token={TOKEN}")
         frame = pg.frame_locator("#viewer")
         take = frame.get_by_role("button", name="Take control")
         take.wait_for(timeout=60_000)
         take.click(timeout=60_000)
         frame.get_by_text("You are the operator").wait_for(timeout=30_000)
-        client_id = console.operator
-        assert client_id is not None
+        tab = console.operators.operator_tab
+        client_id = next(c for c, t in console.operators.clients().items() if t == tab)
         box = pg.locator("#viewer").bounding_box()
         assert box is not None
 
@@ -257,12 +268,12 @@ def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
             if e is None:
                 continue
             a, sign = T_start[:3, axis], signs[axis]
-            n0, q0 = console.stats["gizmo_updates"], service.target_joints()
+            n0, q0 = console.stats["gizmo_updates"], dashboard.target_joints()
             stack.rec.clear()
             mouse_drag(pg, *e)
             time.sleep(0.5)
             n = console.stats["gizmo_updates"] - n0
-            d = arm.fk(service.target_joints())[:3, 3] - origin
+            d = arm.fk(dashboard.target_joints())[:3, 3] - origin
             along = float(d @ a) * sign
             attempts.append(f"axis {axis} at {frac:g}: {n} updates, moved {d.round(4)} "
                             f"({along:.4f} m along the drag)")
@@ -271,7 +282,8 @@ def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
                 done = (axis, sign, n0, q0)
                 break
             if n > 0:  # grabbed something else (a plane or a ring): start again from home
-                service.set_target_joints(arm.home)
+                lease = console.operators.lease_of(tab)
+                assert dashboard.set_target_joints(arm.home, lease, "test").accepted
                 stack.wait(lambda: stack.at_rest(1e-6), 20, "the arm to rest at home")
                 stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo back home")
         assert done is not None, "no drag moved the gizmo along its arrow:\n" + \
@@ -282,7 +294,7 @@ def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
 
         # it reached the server and changed the target
         assert console.stats["gizmo_updates"] > n0
-        q1 = service.target_joints()
+        q1 = dashboard.target_joints()
         assert not np.allclose(q1, q0)
         T1 = arm.fk(q1)
         assert np.abs(T1[:3, :3] - T_start[:3, :3]).max() < 1e-4  # a translation only
@@ -291,7 +303,8 @@ def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
         stack.wait(lambda: stack.rec.joints and np.abs(np.array(
             stack.rec.joints[-1]["position"]) - q1).max() < 1e-6, 20, "the setpoints to arrive")
         js = stack.rec.joints
-        assert all(m["mode"] == "track" for m in js[1:])
+        modes = [m["mode"] for m in js]  # holding (nobody had commanded) until the drag
+        assert set(modes) <= {"hold", "track"} and "hold" not in modes[modes.index("track"):]
         p_first = arm.fk(np.array(js[0]["position"]))[:3, 3]
         p_last = arm.fk(np.array(js[-1]["position"]))[:3, 3]
         moved = p_last - p_first
@@ -301,9 +314,9 @@ def test_mouse_drag_on_the_gizmo_moves_the_arm(browser, stack):
 
         # after the drag the gizmo sits at the new target
         stack.wait(lambda: gizmo_error(stack) < 1e-6, 5, "the gizmo at the new target")
-        assert np.allclose(console.target_marker.position, T1[:3, 3], atol=1e-3)
-        assert console.target_marker.color == GREEN
+        assert np.allclose(console.scene.marker.position, T1[:3, 3], atol=1e-3)
+        assert console.scene.marker.color == GREEN
     finally:
         ctx.close()
-        stack.wait(lambda: console.operator is None, 10, "the operator to go")
+        stack.wait(lambda: console.operators.operator_tab is None, 10, "the operator to go")
         go_home(stack)

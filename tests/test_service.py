@@ -64,7 +64,7 @@ def check_stream(arm, joints: list[dict], actuators: list[dict], dt: float,
 
 def wait_settled(stack: Stack, timeout: float = 30.0) -> dict:
     stack.wait(stack.at_rest, timeout, "the arm to arrive")
-    return stack.service.snapshot()
+    return stack.state()
 
 
 def test_health_and_robot(stack):
@@ -124,30 +124,30 @@ def test_joint_target_streams_valid_setpoints(stack):
     while not arm.within_limits(q):
         q = arm.home + rng.uniform(-0.3, 0.3, arm.dof)
     stack.rec.clear()
-    r = stack.http.post("/api/target", json={"joints": q.tolist()})
+    r = stack.post("/api/target", json={"joints": q.tolist()})
     assert r.status_code == 200 and r.json()["accepted"]
     snap = wait_settled(stack)
     assert np.allclose(snap["setpoint"]["joints"]["position"], r.json()["joints"], atol=1e-9)
     time.sleep(0.1)
     joints, actuators = stack.rec.snapshot()
-    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz,
-                 stack.service.snapshot()["stream"]["skipped_ticks"])
+    check_stream(arm, joints, actuators, 1 / stack.rate_hz,
+                 stack.state()["stream"]["skipped_ticks"])
     assert {m["mode"] for m in joints} <= {"track", "hold"}
     # the simulated controller follows
     fb = snap["feedback"]
     assert fb is not None and fb["mode"] == "following"
-    stack.wait(lambda: np.allclose(stack.service.feedback()["joints"]["position"],
+    stack.wait(lambda: np.allclose(stack.feedback()["joints"]["position"],
                                    r.json()["joints"], atol=0.02), 5, "the sim to follow")
-    jsonschema.validate(stack.service.feedback(), bus.schema("state"))
+    jsonschema.validate(stack.feedback(), bus.schema("state"))
 
 
 def test_pose_target_reaches_the_pose(stack):
     arm = stack.arm
-    q_now = np.array(stack.service.snapshot()["target"]["joints"])
+    q_now = np.array(stack.state()["target"]["joints"])
     T = arm.fk(q_now)
     T[:3, 3] += [0.03, -0.02, 0.04]
     m = T.tolist()
-    r = stack.http.post("/api/target", json={"pose": {"matrix": m}})
+    r = stack.post("/api/target", json={"pose": {"matrix": m}})
     assert r.status_code == 200, r.text
     snap = wait_settled(stack)
     q_final = np.array(snap["setpoint"]["joints"]["position"])
@@ -155,23 +155,25 @@ def test_pose_target_reaches_the_pose(stack):
 
 
 def test_refused_target_changes_nothing(stack):
-    before = stack.service.snapshot()["target"]["joints"]
-    r = stack.http.post("/api/target", json={"pose": {"position": [5, 5, 5],
-                                                      "quaternion": [1, 0, 0, 0]}})
+    before = stack.state()["target"]["joints"]
+    r = stack.post("/api/target", json={"pose": {"position": [5, 5, 5],
+                                                 "quaternion": [1, 0, 0, 0]}})
     assert r.status_code == 409
-    assert r.json()["accepted"] is False and "out of reach" in r.json()["reason"]
-    assert stack.service.snapshot()["target"]["joints"] == before
+    assert r.json()["accepted"] is False and r.json()["code"] == "out_of_reach"
+    assert "out of reach" in r.json()["reason"]
+    assert stack.state()["target"]["joints"] == before
     q = np.array(before)
     q[0] = stack.arm.joint_limits[0, 1] + 0.2
-    r = stack.http.post("/api/target", json={"joints": q.tolist()})
-    assert r.status_code == 409 and "limits" in r.json()["reason"]
+    r = stack.post("/api/target", json={"joints": q.tolist()})
+    assert r.status_code == 409 and r.json()["code"] == "outside_limits"
+    assert stack.state()["target"]["joints"] == before
 
 
 def test_estop_latches_and_resets(stack):
     arm = stack.arm
-    q = np.array(stack.service.snapshot()["target"]["joints"])
+    q = np.array(stack.state()["target"]["joints"])
     far = arm.home.copy()
-    stack.http.post("/api/target", json={"joints": (0.5 * (q + far) + 0.1 * (far - q)).tolist()})
+    stack.post("/api/target", json={"joints": (0.5 * (q + far) + 0.1 * (far - q)).tolist()})
     time.sleep(0.1)
     stack.rec.clear()
     r = stack.http.post("/api/estop", json={"reason": "test"})
@@ -179,54 +181,54 @@ def test_estop_latches_and_resets(stack):
     time.sleep(0.3)
     joints, _ = stack.rec.snapshot()
     frozen = [m for m in joints if m["mode"] == "estop"]
-    assert len(frozen) >= 0.2 * stack.service.rate_hz
+    assert len(frozen) >= 0.2 * stack.rate_hz
     assert all(m["position"] == frozen[0]["position"] for m in frozen)
     assert all(not any(m["velocity"]) for m in frozen)
     assert any(e["active"] for e in stack.rec.estops)
     # latched: targets refused, still latched after more time
-    r = stack.http.post("/api/target", json={"joints": arm.home.tolist()})
-    assert r.status_code == 409 and "e-stop" in r.json()["reason"]
+    r = stack.post("/api/target", json={"joints": arm.home.tolist()})
+    assert r.status_code == 409 and r.json()["code"] == "estop_latched"
     assert stack.http.get("/api/state").json()["estop"]["active"]
-    stack.wait(lambda: stack.service.feedback()["mode"] == "estop", 2, "the sim to hold")
+    stack.wait(lambda: stack.feedback()["mode"] == "estop", 2, "the sim to hold")
     # reset releases, the arm holds, and takes targets again
-    r = stack.http.post("/api/estop/reset").json()
+    r = stack.post("/api/estop/reset").json()
     assert r["released"] and not r["estop"]["active"]
-    assert stack.http.post("/api/estop/reset").json()["released"] is False
-    stack.wait(lambda: stack.service.snapshot()["mode"] == "hold", 2, "hold after reset")
+    assert stack.post("/api/estop/reset").json()["released"] is False
+    stack.wait(lambda: stack.state()["mode"] in ("hold", "track"), 2, "hold after reset")
     assert stack.rec.estops[-1]["active"] is False
-    r = stack.http.post("/api/target", json={"joints": arm.home.tolist()})
+    r = stack.post("/api/target", json={"joints": arm.home.tolist()})
     assert r.status_code == 200
     wait_settled(stack)
     joints, actuators = stack.rec.snapshot()
-    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz,
-                 stack.service.snapshot()["stream"]["skipped_ticks"])
+    check_stream(arm, joints, actuators, 1 / stack.rate_hz,
+                 stack.state()["stream"]["skipped_ticks"])
 
 
 def test_controller_loss_and_return(stack):
     arm = stack.arm
     q = arm.home.copy()
     q[0] += 0.3
-    stack.http.post("/api/target", json={"joints": q.tolist()})
+    stack.post("/api/target", json={"joints": q.tolist()})
     time.sleep(0.2)
     stack.stop_sim()
     stack.wait(lambda: not stack.http.get("/api/state").json()["controller_online"], 3,
                "the service to notice the controller went away")
-    stack.wait(lambda: stack.service.snapshot()["setpoint"]["mode"] == "hold" and max(
-        map(abs, stack.service.snapshot()["setpoint"]["actuators"]["velocity"])) < 1e-9, 5,
+    stack.wait(lambda: stack.state()["setpoint"]["mode"] == "hold" and max(
+        map(abs, stack.state()["setpoint"]["actuators"]["velocity"])) < 1e-9, 5,
         "a full stop")
-    r = stack.http.post("/api/target", json={"joints": arm.home.tolist()})
-    assert r.status_code == 409 and "offline" in r.json()["reason"]
+    r = stack.post("/api/target", json={"joints": arm.home.tolist()})
+    assert r.status_code == 409 and r.json()["code"] == "controller_offline"
     stack.start_sim()
     stack.wait(lambda: stack.http.get("/api/state").json()["controller_online"], 5,
                "the controller to come back")
     # bumpless: the command restarts from where the controller is (the new sim starts at home)
-    seq = stack.service.snapshot()["setpoint"]["seq"]
-    stack.wait(lambda: stack.service.snapshot()["setpoint"]["seq"] > seq + 3, 2, "ticks")
-    fb = np.array(stack.service.feedback()["joints"]["position"])
-    sp = np.array(stack.service.snapshot()["setpoint"]["joints"]["position"])
+    seq = stack.state()["setpoint"]["seq"]
+    stack.wait(lambda: stack.state()["setpoint"]["seq"] > seq + 3, 2, "ticks")
+    fb = np.array(stack.feedback()["joints"]["position"])
+    sp = np.array(stack.state()["setpoint"]["joints"]["position"])
     assert np.abs(sp - fb).max() < 0.02
     assert np.abs(sp - arm.home).max() < 0.05
-    assert stack.http.post("/api/target", json={"joints": arm.home.tolist()}).status_code == 200
+    assert stack.post("/api/target", json={"joints": arm.home.tolist()}).status_code == 200
     wait_settled(stack)
 
 
@@ -250,14 +252,14 @@ def test_controller_loss_and_return(stack):
 ])
 def test_bad_targets_are_422_with_a_message(stack7, body):
     stack = stack7
-    target_before = stack.service.snapshot()["target"]["joints"]
-    r = stack.http.post("/api/target", json=body) if "nan" not in str(body) else \
-        stack.http.post("/api/target", content=b'{"joints": [NaN, 0, 0, 0, 0, 0, 0]}',
+    target_before = stack.state()["target"]["joints"]
+    r = stack.post("/api/target", json=body) if "nan" not in str(body) else \
+        stack.post("/api/target", content=b'{"joints": [NaN, 0, 0, 0, 0, 0, 0]}',
                         headers={"content-type": "application/json"})
     assert r.status_code == 422, (body, r.status_code, r.text)
     detail = r.json()["detail"]
     assert detail and "NaN" not in r.text.replace("NaN or inf", "")
-    assert stack.service.snapshot()["target"]["joints"] == target_before
+    assert stack.state()["target"]["joints"] == target_before
 
 
 @pytest.mark.parametrize("path, body", [
@@ -278,7 +280,7 @@ def test_bad_requests_are_422(stack7, path, body):
     else:
         r = stack.http.post(path, json=body)
     assert r.status_code == 422, (path, body, r.status_code, r.text)
-    assert not stack.service.estop_active
+    assert not stack.dashboard.estop_active
 
 
 def test_ik_batch_of_thousands(stack):
@@ -297,26 +299,28 @@ def test_ik_batch_of_thousands(stack):
     assert sum(r.json()["reachable"]) >= 0.97 * len(Q)
 
 
-def test_elbow_only_target_holds_the_tool(stack7):
-    """The same pose with a new elbow height: the elbow moves, the tool doesn't (hrm7)."""
+def test_elbow_command_holds_the_tool(stack7):
+    """POST /api/elbow: the elbow moves along the self-motion manifold, the tool doesn't."""
     stack = stack7
     arm = stack.arm
-    stack.http.post("/api/target", json={"joints": arm.home.tolist()})
-    wait_settled(stack)
-    T = arm.fk(arm.home)
-    z0 = arm.elbow(arm.home)
+    stack.post("/api/target", json={"joints": arm.home.tolist()})
+    q_held = np.array(wait_settled(stack)["target"]["joints"])  # home, through the margins
+    T = arm.fk(q_held)
+    z0 = arm.elbow(q_held)
     lo, hi = next(iv for iv in arm.elbow_range(T, include=(z0,)) if iv[0] <= z0 <= iv[1])
     stack.rec.clear()
-    r = stack.http.post("/api/target", json={"pose": {"matrix": T.tolist()},
-                                              "elbow": lo + 0.2 * (z0 - lo)})
+    r = stack.post("/api/elbow", json={"elbow": lo + 0.2 * (z0 - lo)})
     assert r.status_code == 200, r.text
     wait_settled(stack)
     joints, actuators = stack.rec.snapshot()
-    check_stream(arm, joints, actuators, 1 / stack.service.rate_hz,
-                 stack.service.snapshot()["stream"]["skipped_ticks"])
+    check_stream(arm, joints, actuators, 1 / stack.rate_hz,
+                 stack.state()["stream"]["skipped_ticks"])
     Q = np.array([m["position"] for m in joints])
     assert np.ptp(arm.elbow(Q)) > 0.5 * (z0 - lo) * 0.8
-    assert np.abs(arm.fk(Q) - T).max() < 1e-9
+    # Every setpoint solves the held pose exactly; the arm at rest before the move sits within
+    # ruckig's 1e-9 (actuator units) of its target, hence 1e-8 rather than 1e-15.
+    assert np.abs(arm.fk(Q) - T).max() < 1e-8
     # an elbow height the pose can't have with the tool held is refused
-    r = stack.http.post("/api/target", json={"pose": {"matrix": T.tolist()}, "elbow": hi + 0.3})
-    assert r.status_code == 409 and "elbow" in r.json()["reason"]
+    r = stack.post("/api/elbow", json={"elbow": hi + 0.3})
+    assert r.status_code == 409 and r.json()["code"] == "elbow_unreachable"
+    # hydm6 has no elbow: a pose target that names one is refused (422 at the door)
