@@ -19,7 +19,10 @@ and the comment says what the paper prints.
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -341,3 +344,572 @@ def single_elbow_height(dh: np.ndarray, lo: list, hi: list, T: list, z4: float) 
                 if lo[4] <= q5 <= hi[4] and lo[5] <= q6 <= hi[5] and lo[6] <= q7 <= hi[6]:
                     out.append(((q1, q2, q3, q4, q5, q6, q7), k2 + 2 * k1 + 4 * kw))
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# hrm7 family: the self-motion manifold of one pose, parametrised by phi = theta2 + beta
+# ---------------------------------------------------------------------------------------------
+# With beta = atan2(a2, d3) and r2 = hypot(a2, d3), the elbow O4 lies in the meridian half-plane
+# of x1 at (rho, z4) = (a1 + r2 sin phi, d1 + r2 cos phi): a circle. The wrist centre W of a
+# flange pose is at distance a4 from O4 (Eq. 21) for the q1 roots th1 = atan2(Wy, Wx) -+ rel,
+# ``rw cos rel = (rw^2 + rho^2 + dz^2 - a4^2) / (2 rho)``, which exist where
+# ``(D+ - a4^2)(D- - a4^2) <= 0`` with ``D+- = (rho -+ rw)^2 + (Wz - z4)^2``. So the self-motion
+# of a pose is, over phi, a set of *arcs* whose ends are the intersections of that circle with
+# the circles of radius a4 around (+-rw, Wz) (closed form), and on every arc each q1 root k1
+# and wrist root kw is one continuous branch of joint solutions. At an arc end rel = 0 or pi:
+# the two q1 roots merge, q3 = 0 (or pi), and z4 is extremal for the pose - the fold of Eq. (24).
+# The stretched elbow q4 = 0 needs W on the z2 axis, hence rel = 0 or pi too: near-stretched
+# configurations sit next to an arc end, where q3 and the wrist turn by up to pi over a phi
+# distance that shrinks like sin(q4)^2. Over an arc z4 is monotone once the arcs are also split
+# at phi = 0 and pi (where z4 is extremal in q2 and the two q2 roots k2 merge).
+
+
+def elbow_geometry(dh: np.ndarray) -> tuple[float, ...]:
+    """(a1, d1, r2, beta, a4, off1, off2) of the elbow-height family, as plain floats."""
+    a1, a2, a4 = float(dh[0, 0]), float(dh[1, 0]), float(dh[3, 0])
+    d1, d3 = float(dh[0, 2]), float(dh[2, 2])
+    return a1, d1, math.hypot(a2, d3), math.atan2(a2, d3), a4, float(dh[0, 3]), float(dh[1, 3])
+
+
+def elbow_of_phi(dh: np.ndarray, phi):
+    """Elbow height z4 at phi = theta2 + beta."""
+    _, d1, r2, *_ = elbow_geometry(dh)
+    return d1 + r2 * np.cos(phi)
+
+
+def _circle_hits(a1: float, d1: float, r2: float, cx: float, cz: float, a4: float) -> list:
+    """phi of the points where the elbow circle meets the circle of radius a4 about (cx, cz)."""
+    dx, dz = cx - a1, cz - d1
+    D = math.hypot(dx, dz)
+    if D == 0.0 or r2 + a4 < D or abs(r2 - a4) > D:
+        return []
+    x = (D * D + r2 * r2 - a4 * a4) / (2.0 * D)
+    h = math.sqrt(max(r2 * r2 - x * x, 0.0))
+    ux, uz = dx / D, dz / D
+    # phi = atan2(rho - a1, z4 - d1) of both intersection points.
+    return [math.atan2(x * ux - h * uz, x * uz + h * ux),
+            math.atan2(x * ux + h * uz, x * uz - h * ux)]
+
+
+def elbow_arcs(dh: np.ndarray, W, phi_lo: float, phi_hi: float) -> list[tuple[float, float]]:
+    """The arcs [(phi_start, phi_end), ...] of [phi_lo, phi_hi] on which W's self-motion exists.
+
+    ``phi_lo, phi_hi`` are the q2 limits in phi (q2 + offset2 + beta); arcs are also split at
+    phi = 0 and pi so that z4 is monotone on each. Empty when W is on the base axis (q1 free:
+    the IK has no isolated solution there).
+    """
+    a1, d1, r2, _, a4, _, _ = elbow_geometry(dh)
+    Wx, Wy, Wz = float(W[0]), float(W[1]), float(W[2])
+    rw = math.hypot(Wx, Wy)
+    if rw == 0.0 or not phi_hi >= phi_lo:
+        return []
+    cuts = [0.0, _PI]
+    for cx in (rw, -rw):
+        cuts += _circle_hits(a1, d1, r2, cx, Wz, a4)
+    inside = sorted({phi_lo + (c - phi_lo) % _TWO_PI for c in cuts} | {phi_lo, phi_hi})
+    points = [p for p in inside if p <= phi_hi]
+    a4sq = a4 * a4
+    arcs = []
+    for p0, p1 in itertools.pairwise(points):
+        m = 0.5 * (p0 + p1)
+        rho, dz = a1 + r2 * math.sin(m), Wz - d1 - r2 * math.cos(m)
+        if ((rho - rw) ** 2 + dz * dz - a4sq) * ((rho + rw) ** 2 + dz * dz - a4sq) <= 0.0:
+            arcs.append((p0, p1))
+    if not arcs and phi_lo == phi_hi:  # a single allowed q2
+        rho, dz = a1 + r2 * math.sin(phi_lo), Wz - d1 - r2 * math.cos(phi_lo)
+        if ((rho - rw) ** 2 + dz * dz - a4sq) * ((rho + rw) ** 2 + dz * dz - a4sq) <= 0.0:
+            arcs.append((phi_lo, phi_lo))
+    return arcs
+
+
+def elbow_arcs_batch(dh: np.ndarray, W: np.ndarray, phi_lo: float, phi_hi: float):
+    """``elbow_arcs`` for wrist centres W (P, 3): (start (P, A), end (P, A), valid (P, A))."""
+    a1, d1, r2, _, a4, _, _ = elbow_geometry(dh)
+    P = W.shape[0]
+    Wz = W[:, 2]
+    rw = np.hypot(W[:, 0], W[:, 1])
+    hits = [np.zeros(P), np.full(P, np.pi)]
+    for sign in (1.0, -1.0):
+        dx, dz = sign * rw - a1, Wz - d1
+        D = np.hypot(dx, dz)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = (D * D + r2 * r2 - a4 * a4) / (2.0 * D)
+            h = np.sqrt(r2 * r2 - x * x)
+            ux, uz = dx / D, dz / D
+        meet = (D > 0) & (r2 + a4 >= D) & (abs(r2 - a4) <= D)
+        h = np.where(meet, np.nan_to_num(h), np.nan)
+        hits += [np.arctan2(x * ux - h * uz, x * uz + h * ux),
+                 np.arctan2(x * ux + h * uz, x * uz - h * ux)]
+    cuts = phi_lo + (np.stack(hits, axis=1) - phi_lo) % (2.0 * np.pi)
+    cuts = np.where(np.isfinite(cuts) & (cuts <= phi_hi), cuts, phi_hi)
+    points = np.sort(np.concatenate([np.full((P, 1), phi_lo), cuts,
+                                     np.full((P, 1), phi_hi)], axis=1), axis=1)
+    p0, p1 = points[:, :-1], points[:, 1:]
+    m = 0.5 * (p0 + p1)
+    rho, dzm = a1 + r2 * np.sin(m), (Wz - d1)[:, None] - r2 * np.cos(m)
+    rwc = rw[:, None]
+    a4sq = a4 * a4
+    exists = ((((rho - rwc) ** 2 + dzm * dzm - a4sq) * ((rho + rwc) ** 2 + dzm * dzm - a4sq)
+               <= 0.0) & (p1 > p0) & (rwc > 0))
+    order = np.argsort(~exists, axis=1, kind="stable")
+    A = max(int(exists.sum(axis=1).max(initial=0)), 1)
+    take = order[:, :A]
+    return (np.take_along_axis(p0, take, 1), np.take_along_axis(p1, take, 1),
+            np.take_along_axis(exists, take, 1))
+
+
+def elbow_manifold(dh: np.ndarray, T: np.ndarray, phi: np.ndarray,
+                   wrist_roots: tuple[int, ...] = (0, 1)) -> np.ndarray:
+    """Joint solutions along the self-motion of flange poses T (P, 4, 4) at phi (P, G).
+
+    Returns q (P, G, 2, len(wrist_roots), 7): every q1 root k1 and the given wrist roots kw,
+    unfiltered by limits (the caller evaluates them as margins). phi must lie on the pose's
+    arcs (``elbow_arcs``); there the q1 roots exist, and rel is clipped to them at the ends.
+    The derivation is ``batch_elbow_height``'s with th2 given instead of z4, written with as
+    few array operations as it allows (their count, not the array size, is the cost here):
+    both q1 roots side by side on one axis; y2 . v = +-rw sin rel, x2 . v and z2 . v in
+    meridian coordinates; the pose's axes turned into frame 2, then into (e1, z3, z2) with
+    e1 = c3 x2 + s3 y2, for the five elements of R47 the wrist needs (x4 = s4 e1 + c4 z2,
+    y4 = z3 x x4 = c4 e1 - s4 z2).
+    """
+    a1, _, _, beta, a4, off1, off2 = elbow_geometry(dh)
+    a2, d1, d3 = float(dh[1, 0]), float(dh[0, 2]), float(dh[2, 2])
+    P, G = phi.shape
+    # One pose: its entries as floats (broadcasting arrays costs more); else pose[i][j] (P, 1).
+    pose = T[0, :3].tolist() if P == 1 else np.moveaxis(T[:, :3, :], 0, -1)[..., None]
+    (nx, ox, ax, Wx), (ny, oy, ay, Wy), (nz, oz, az, Wz) = pose
+    rw2 = Wx * Wx + Wy * Wy
+    th2 = np.concatenate([phi, phi], axis=1) - beta  # (P, 2G): k1 = 0, then k1 = 1
+    sgn = np.repeat([1.0, -1.0], G)  # k1 = 0: th1 = phi_w - rel, y2 . v = +S; k1 = 1: mirror
+    c2, s2 = np.cos(th2), np.sin(th2)
+    rho = a1 + a2 * c2 + d3 * s2
+    dz = (Wz - d1) - d3 * c2 + a2 * s2
+    C = (rw2 - a4 * a4 + rho * rho + dz * dz) / (2.0 * rho)  # rw cos rel
+    rw = np.sqrt(rw2)
+    C = np.minimum(np.maximum(C, -rw), rw)
+    S = np.sqrt(np.maximum(rw2 - C * C, 0.0))  # rw sin rel
+    th1 = np.arctan2(Wy, Wx) - sgn * np.arctan2(S, C)
+    c1, s1 = np.cos(th1), np.sin(th1)
+    Cm = C - rho
+    dot_x = c2 * Cm - s2 * dz
+    p = np.hypot(dot_x, S)
+    q4 = np.arctan2(p, s2 * Cm + c2 * dz)
+    q3 = np.arctan2(sgn * S, dot_x)
+    straight = p <= 1e-12 * a4
+    if np.any(straight):  # elbow stretched: q3 is free, take 0 (the wrist absorbs it)
+        q3 = np.where(straight, 0.0, q3)
+    c3, s3, c4, s4 = np.cos(q3), np.sin(q3), np.cos(q4), np.sin(q4)
+    # The approach axis a in frame 2, then along e1 and z3; n and o only along z3.
+    a_x1 = c1 * ax + s1 * ay
+    a_y = c1 * ay - s1 * ax
+    a_x = c2 * a_x1 - s2 * az
+    a_z = s2 * a_x1 + c2 * az
+    a_e1 = c3 * a_x + s3 * a_y
+    a13 = s4 * a_e1 + c4 * a_z
+    a23 = c4 * a_e1 - s4 * a_z
+    a33 = c3 * a_y - s3 * a_x
+    a31 = c3 * (c1 * ny - s1 * nx) - s3 * (c2 * (c1 * nx + s1 * ny) - s2 * nz)
+    a32 = c3 * (c1 * oy - s1 * ox) - s3 * (c2 * (c1 * ox + s1 * oy) - s2 * oz)
+    h = np.hypot(a13, a23)
+    q = np.empty((P, 2, G, len(wrist_roots), 7))
+    q[..., 0] = _wrap(th1 - off1).reshape(P, 2, G, 1)
+    q[..., 1] = (phi - (beta + off2))[:, None, :, None]
+    q[..., 2] = q3.reshape(P, 2, G, 1)
+    q[..., 3] = q4.reshape(P, 2, G, 1)
+    for i, kw in enumerate(wrist_roots):  # kw = 0: cos q6 > 0; kw = 1: cos q6 < 0
+        f = 1.0 if kw == 0 else -1.0
+        q[:, :, :, i, 4] = np.arctan2(f * a23, f * a13).reshape(P, 2, G)
+        q[:, :, :, i, 5] = np.arctan2(-a33, f * h).reshape(P, 2, G)
+        q[:, :, :, i, 6] = np.arctan2(f * a32, -f * a31).reshape(P, 2, G)
+    return q.transpose(0, 2, 1, 3, 4)
+
+
+def elbow_point(dh: np.ndarray, T: list, phi: float, k1: int, kw: int,
+                wrist: bool = True) -> tuple[float, ...]:
+    """``elbow_manifold`` for one pose (nested lists), one phi and one branch: the 7 joints
+    (only q1..q4 with ``wrist=False``)."""
+    a1, _, _, beta, a4, off1, off2 = elbow_geometry(dh)
+    a2, d1, d3 = float(dh[1, 0]), float(dh[0, 2]), float(dh[2, 2])
+    (r00, r01, r02, Wx), (r10, r11, r12, Wy), (r20, r21, r22, Wz) = T[0], T[1], T[2]
+    rw2 = Wx * Wx + Wy * Wy
+    rw = math.sqrt(rw2)
+    th2 = phi - beta
+    c2, s2 = math.cos(th2), math.sin(th2)
+    rho = a1 + a2 * c2 + d3 * s2
+    dz = Wz - (d1 + d3 * c2 - a2 * s2)
+    C = min(rw, max(-rw, (rw2 + rho * rho + dz * dz - a4 * a4) / (2.0 * rho)))
+    S = math.sqrt(max(rw2 - C * C, 0.0))
+    sgn = -1.0 if k1 else 1.0
+    th1 = math.atan2(Wy, Wx) - sgn * math.atan2(S, C)
+    c1, s1 = math.cos(th1), math.sin(th1)
+    dot_x = c2 * (C - rho) - s2 * dz
+    p = math.hypot(dot_x, S)
+    q4 = math.atan2(p, s2 * (C - rho) + c2 * dz)
+    q3 = 0.0 if p <= 1e-12 * a4 else math.atan2(sgn * S, dot_x)
+    if not wrist:
+        return (_wrap1(th1 - off1), th2 - off2, q3, q4)
+    c3, s3, c4, s4 = math.cos(q3), math.sin(q3), math.cos(q4), math.sin(q4)
+    z3x, z3y, z3z = -s3 * c2, c3, s3 * s2
+    x4x, x4y, x4z = s4 * c3 * c2 + c4 * s2, s4 * s3, c4 * c2 - s4 * c3 * s2
+    y4x, y4y, y4z = z3y * x4z - z3z * x4y, z3z * x4x - z3x * x4z, z3x * x4y - z3y * x4x
+    ax, ay = c1 * r02 + s1 * r12, c1 * r12 - s1 * r02
+    a13 = x4x * ax + x4y * ay + x4z * r22
+    a23 = y4x * ax + y4y * ay + y4z * r22
+    a33 = z3x * ax + z3y * ay + z3z * r22
+    a31 = z3x * (c1 * r00 + s1 * r10) + z3y * (c1 * r10 - s1 * r00) + z3z * r20
+    a32 = z3x * (c1 * r01 + s1 * r11) + z3y * (c1 * r11 - s1 * r01) + z3z * r21
+    f = -1.0 if kw else 1.0
+    return (_wrap1(th1 - off1), th2 - off2, q3, q4, math.atan2(f * a23, f * a13),
+            math.atan2(-a33, f * math.hypot(a13, a23)), math.atan2(f * a32, -f * a31))
+
+
+def elbow_branch_of(dh: np.ndarray, q) -> int | None:
+    """The IK branch id of configuration q, in closed form; None where it is ambiguous.
+
+    k2 is the sign of sin(phi), k1 that of -q3 (y2 . v = rw sin(phi_w - th1) has the sign of
+    sin q3), kw that of -cos q6. Ambiguous within 1e-9 of a place where two roots merge
+    (and at the stretched elbow, where q3 is free): ask the IK there.
+    """
+    _, _, _, beta, _, _, off2 = elbow_geometry(dh)
+    sin_phi = math.sin(q[1] + off2 + beta)
+    c6 = math.cos(q[5])
+    if abs(sin_phi) <= 1e-9 or abs(q[2]) <= 1e-9 or abs(abs(q[2]) - _PI) <= 1e-9 \
+            or math.sin(q[3]) <= 1e-9 or abs(c6) <= 1e-9:
+        return None
+    return int(sin_phi > 0.0) + 2 * int(q[2] < 0.0) + 4 * int(c6 < 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# hrm7 family: feasible elbow heights of a pose, from margins along the self-motion
+# ---------------------------------------------------------------------------------------------
+# Every limit is a margin that is >= 0 inside: ``half_width - |wrap(q_j - centre)|`` for a joint
+# (continuous across the +-pi cut, unlike q - lo and hi - q) and the caller's margins for the
+# strokes. Along an arc each margin of each branch is a continuous function of phi, so the
+# feasible set of a branch changes only where a margin crosses zero. The arcs are sampled on a
+# fixed pattern (Chebyshev points, and geometric ones toward both ends, where the near-stretched
+# elbow turns q3 and the wrist quickly); a cell whose margins change sign while every other
+# margin stays >= 0 holds an interval end, found by a bracketed root search to ``xtol``.
+
+
+@dataclass(frozen=True)
+class ElbowLimits:
+    """The limits a point of the self-motion must meet, as margins (>= 0 inside).
+
+    ``joints``/``centre``/``half_width``: the bounded joints other than q2 (the arcs enforce q2
+    through ``phi_range``); ``extra(q (..., 7)) -> (..., n_extra)`` and ``extra_single(q) ->
+    sequence`` the other margins (strokes), vectorised and for one plain-float configuration.
+    """
+
+    joints: tuple[int, ...]
+    centre: np.ndarray
+    half_width: np.ndarray
+    phi_range: tuple[float, float]
+    wrist_roots: tuple[int, ...] = (0, 1)
+    extra: Callable[[np.ndarray], np.ndarray] | None = None
+    extra_single: Callable[[Sequence[float]], Sequence[float]] | None = None
+    n_extra: int = 0
+
+    @property
+    def wraps(self) -> bool:
+        """Whether some bounded joint's limits reach +-pi (its margin must wrap)."""
+        return bool(np.any(np.abs(self.centre) + self.half_width >= np.pi))
+
+
+def elbow_limits(dh: np.ndarray, lo: np.ndarray, hi: np.ndarray, **extra) -> ElbowLimits:
+    """``ElbowLimits`` from box limits lo, hi (7,) (rad, +-inf for a continuous joint).
+
+    Wrist roots that the q6 limits exclude everywhere are dropped (root 1 has |q6| >= pi/2).
+    """
+    _, _, _, beta, _, _, off2 = elbow_geometry(dh)
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    bounded = [j for j in range(7) if j != 1 and np.isfinite(lo[j]) and np.isfinite(hi[j])]
+    roots = (0,) if -0.5 * np.pi < lo[5] and hi[5] < 0.5 * np.pi else (0, 1)
+    return ElbowLimits(tuple(bounded), 0.5 * (lo[bounded] + hi[bounded]),
+                       0.5 * (hi[bounded] - lo[bounded]),
+                       (float(lo[1] + off2 + beta), float(hi[1] + off2 + beta)), roots, **extra)
+
+
+def elbow_pattern(n_base: int, ratio: float, depth: int) -> np.ndarray:
+    """Sample positions in [0, 1] along an arc: Chebyshev-Lobatto, plus ratio^-k from each end."""
+    base = 0.5 * (1.0 - np.cos(np.pi * np.arange(n_base) / (n_base - 1)))
+    ends = ratio ** -np.arange(1.0, depth + 1.0)
+    return np.unique(np.concatenate([base, ends, 1.0 - ends, [0.0, 1.0]]))
+
+
+def _margins(q: np.ndarray, lim: ElbowLimits) -> np.ndarray:
+    """Margins (..., K) of configurations q (..., 7): the joints', then the extra ones.
+
+    A joint whose limits stay inside (-pi, pi) needs no wrap: q jumps at +-pi only where its
+    margin is negative on both sides, which creates no sign change.
+    """
+    d = q[..., list(lim.joints)] - lim.centre
+    if lim.wraps:
+        d = d - 2.0 * np.pi * np.rint(d / (2.0 * np.pi))
+    m = lim.half_width - np.abs(d)
+    if lim.extra is not None:
+        m = np.concatenate([m, lim.extra(q)], axis=-1)
+    return m
+
+
+def _margin_function(dh, T: list, k1: int, kw: int, k: int, lim: ElbowLimits):
+    """Margin k of branch (k1, kw) as a function of phi, for one pose in plain floats."""
+    J = len(lim.joints)
+    if k >= J:
+        def extra(phi: float) -> float:
+            return lim.extra_single(elbow_point(dh, T, phi, k1, kw))[k - J]
+        return extra
+    j, c, w = lim.joints[k], float(lim.centre[k]), float(lim.half_width[k])
+    wrist = j > 3
+
+    def joint(phi: float) -> float:
+        return w - abs(_wrap1(elbow_point(dh, T, phi, k1, kw, wrist)[j] - c))
+
+    def joint_inside(phi: float) -> float:  # limits inside (-pi, pi): no wrap (see _margins)
+        return w - abs(elbow_point(dh, T, phi, k1, kw, wrist)[j] - c)
+    return joint if abs(c) + w >= _PI else joint_inside
+
+
+def elbow_feasible_point(dh, T: list, phi: float, k1: int, kw: int, lim: ElbowLimits):
+    """The joints of branch (k1, kw) at phi if every margin is >= 0, else None."""
+    q = elbow_point(dh, T, phi, k1, kw)
+    for j, c, w in zip(lim.joints, lim.centre.tolist(), lim.half_width.tolist(), strict=True):
+        if abs(_wrap1(q[j] - c)) > w:
+            return None
+    if lim.extra_single is not None and min(lim.extra_single(q)) < 0.0:
+        return None
+    return q
+
+
+def _boundary(f, x_ok: float, f_ok: float, x_bad: float, f_bad: float, xtol: float) -> float:
+    """Where f turns from >= 0 (at x_ok) to < 0 (at x_bad): the last point found on the ok side.
+
+    Chandrupatla's bracketing method (inverse quadratic steps where safe, else bisection),
+    stopped when the bracket is below ``xtol``.
+    """
+    a, fa, b, fb = x_bad, f_bad, x_ok, f_ok  # a: newest point, b: the other bracket end
+    c, fc = a, fa
+    t = min(0.99, max(0.01, fa / (fa - fb)))  # the secant step first
+    for _ in range(100):
+        if abs(b - a) <= xtol:
+            break
+        xt = a + t * (b - a)
+        ft = f(xt)
+        if (ft >= 0.0) == (fa >= 0.0):
+            c, fc = a, fa
+        else:
+            c, fc = b, fb
+            b, fb = a, fa
+        a, fa = xt, ft
+        if abs(b - a) <= xtol or abs(c - b) == 0.0:
+            break
+        tlim = min(0.5, xtol / abs(b - c))
+        xi = (a - b) / (c - b)
+        ph = (fa - fb) / (fc - fb) if fc != fb else 2.0
+        if ph * ph < xi and (1.0 - ph) ** 2 < 1.0 - xi:
+            t = (fa / (fb - fa) * fc / (fb - fc)
+                 + (c - a) / (b - a) * fa / (fc - fa) * fb / (fc - fb))
+        else:
+            t = 0.5
+        t = min(1.0 - tlim, max(tlim, t))
+    return a if fa >= 0.0 else b
+
+
+@dataclass(frozen=True)
+class ElbowGrid:
+    """One pose's self-motion sampled on its arcs: what the interval search and the floating
+    elbow of ``solve_near`` share. Branch axis b = k1 * len(wrist_roots) + (index of kw)."""
+
+    T: list  # the flange pose, nested lists
+    arcs: list  # [(phi_start, phi_end), ...]
+    phi: np.ndarray  # (A, G)
+    q: np.ndarray  # (A, G, B, 7)
+    margins: np.ndarray  # (A, G, B, K)
+    branch: np.ndarray  # (A, B) IK branch ids
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.margins >= 0.0
+
+    @property
+    def feasible(self) -> np.ndarray:
+        return np.all(self.margins >= 0.0, axis=-1)
+
+    def branch_roots(self, b: int, lim: ElbowLimits) -> tuple[int, int]:
+        nw = len(lim.wrist_roots)
+        return b // nw, lim.wrist_roots[b % nw]
+
+
+def elbow_grid(dh: np.ndarray, T: list, lim: ElbowLimits, pattern: np.ndarray,
+               include: Sequence[float] = ()) -> ElbowGrid | None:
+    """Sample the self-motion of one flange pose T (nested lists); None if it has no arc.
+
+    ``include``: elbow heights added to the samples of every arc whose z4 range holds them, so
+    that whether they are feasible is decided at them, not between samples.
+    """
+    arcs = elbow_arcs(dh, (T[0][3], T[1][3], T[2][3]), *lim.phi_range)
+    if not arcs:
+        return None
+    _, d1, r2, _, _, _, _ = elbow_geometry(dh)
+    rows = []
+    for p0, p1 in arcs:
+        row = p0 + (p1 - p0) * pattern
+        if len(include):
+            c = np.clip((np.asarray(include, dtype=float) - d1) / r2, -1.0, 1.0)
+            cand = p0 + (np.concatenate([np.arccos(c), -np.arccos(c)]) - p0) % (2.0 * np.pi)
+            extra = cand[cand <= p1]
+            row = np.sort(np.concatenate([row, extra, np.full(2 * len(c) - len(extra), p0)]))
+        rows.append(row)
+    phi = np.array(rows)
+    A, G = phi.shape
+    q = elbow_manifold(dh, np.asarray(T, dtype=float)[None], phi.reshape(1, -1), lim.wrist_roots)
+    q = q.reshape(A, G, -1, 7)
+    nw = len(lim.wrist_roots)
+    k2 = np.array([int(math.sin(0.5 * (p0 + p1)) > 0.0) for p0, p1 in arcs])
+    kb = np.array([2 * (b // nw) + 4 * lim.wrist_roots[b % nw] for b in range(q.shape[2])])
+    return ElbowGrid(T, arcs, phi, q, _margins(q, lim), k2[:, None] + kb[None, :])
+
+
+def elbow_intervals(dh: np.ndarray, grid: ElbowGrid, lim: ElbowLimits,
+                    xtol: float = 1e-12) -> list[tuple[float, float, int]]:
+    """Feasible elbow-height intervals [(z_lo, z_hi, branch), ...] of one sampled pose.
+
+    Inside a cell where only some margins change sign (every other one >= 0 at both ends) the
+    roots of those are found to ``xtol`` (rad of phi, below 1e-12 m of z4) and the pieces
+    between them kept where every margin is >= 0; cells with all margins >= 0 at both ends are
+    whole. An end is always on the feasible side of its root.
+    """
+    _, d1, r2, _, _, _, _ = elbow_geometry(dh)
+    M, phi = grid.margins, grid.phi
+    ok = M >= 0.0
+    feas = ok.all(axis=-1)
+    whole = feas[:, :-1] & feas[:, 1:]
+    flip = ok[:, :-1] != ok[:, 1:]
+    blocked = (~ok[:, :-1] & ~ok[:, 1:]).any(axis=-1)
+    interesting = flip.any(axis=-1) & ~blocked
+    out = []
+    A, _, B, _ = M.shape
+    for a in range(A):
+        ph = phi[a].tolist()
+        for b in range(B):
+            segs = []
+            w = whole[a, :, b]
+            if w.any():
+                edges = np.flatnonzero(np.diff(np.concatenate([[0], w.view(np.int8), [0]])))
+                segs += [(ph[i], ph[j]) for i, j in zip(edges[::2], edges[1::2], strict=True)]
+            elif feas[a, :, b].any():  # isolated feasible samples (a one-point arc)
+                segs += [(ph[i], ph[i]) for i in np.flatnonzero(feas[a, :, b])]
+            cells = np.flatnonzero(interesting[a, :, b])
+            if len(cells):
+                k1, kw = grid.branch_roots(b, lim)
+                for i in cells.tolist():
+                    segs += _split_cell(dh, grid.T, lim, k1, kw, ph[i], ph[i + 1],
+                                        M[a, i, b].tolist(), M[a, i + 1, b].tolist(),
+                                        np.flatnonzero(flip[a, i, b]).tolist(), xtol)
+            if not segs:
+                continue
+            segs.sort()
+            merged = [list(segs[0])]
+            for s0, s1 in segs[1:]:
+                if s0 <= merged[-1][1]:
+                    merged[-1][1] = max(merged[-1][1], s1)
+                else:
+                    merged.append([s0, s1])
+            br = int(grid.branch[a, b])
+            for s0, s1 in merged:
+                z0, z1 = d1 + r2 * math.cos(s0), d1 + r2 * math.cos(s1)
+                out.append((min(z0, z1), max(z0, z1), br))
+    out.sort()
+    return out
+
+
+def _split_cell(dh, T, lim, k1, kw, x0, x1, m0, m1, ks, xtol) -> list[tuple[float, float]]:
+    """The feasible pieces of cell [x0, x1] whose margins ks change sign (the rest stay >= 0)."""
+    cuts = []  # (boundary, margin index, ok on its left)
+    for k in ks:
+        f = _margin_function(dh, T, k1, kw, k, lim)
+        if m0[k] >= 0.0:
+            cuts.append((_boundary(f, x0, m0[k], x1, m1[k], xtol), k, True))
+        else:
+            cuts.append((_boundary(f, x1, m1[k], x0, m0[k], xtol), k, False))
+    cuts.sort()
+    bounds = [x0] + [c[0] for c in cuts] + [x1]
+    pieces = []
+    for s in range(len(cuts) + 1):
+        # Piece s lies right of cuts[:s] and left of cuts[s:].
+        if all(not left for _, _, left in cuts[:s]) and all(left for _, _, left in cuts[s:]):
+            pieces.append((bounds[s], bounds[s + 1]))
+    return pieces
+
+
+def elbow_widest_middles(dh: np.ndarray, T: np.ndarray, lim: ElbowLimits,
+                         pattern: np.ndarray, chunk: int = 1024) -> np.ndarray:
+    """Per flange pose (P, 4, 4): the middle z4 of its widest feasible interval of one branch.
+
+    The vectorised, coarse sibling of ``elbow_intervals`` (same arcs, samples and margins): the
+    ends are placed by linear interpolation of the margin that crosses zero in the end cell,
+    which is plenty for a default elbow. NaN where nothing is feasible.
+    """
+    out = np.full(T.shape[0], np.nan)
+    for c0 in range(0, T.shape[0], chunk):
+        out[c0:c0 + chunk] = _widest_middles(dh, T[c0:c0 + chunk], lim, pattern)
+    return out
+
+
+def _widest_middles(dh, T, lim, pattern):
+    _, d1, r2, _, _, _, _ = elbow_geometry(dh)
+    P = T.shape[0]
+    start, end, valid = elbow_arcs_batch(dh, T[:, :3, 3], *lim.phi_range)
+    A, G = start.shape[1], len(pattern)
+    phi = np.where(valid[..., None], start[..., None] + (end - start)[..., None] * pattern,
+                   np.nan)  # (P, A, G)
+    with np.errstate(invalid="ignore"):
+        q = elbow_manifold(dh, T, phi.reshape(P, A * G), lim.wrist_roots)
+        M = _margins(q, lim)
+    B = q.shape[2] * q.shape[3]
+    M = M.reshape(P, A, G, B, -1).transpose(0, 1, 3, 2, 4).reshape(P * A * B, G, -1)
+    ph = np.broadcast_to(phi[:, :, None, :], (P, A, B, G)).reshape(P * A * B, G)
+    ok = M >= 0.0
+    feas = ok.all(axis=-1)
+    m0, m1 = M[:, :-1], M[:, 1:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.clip(m0 / (m0 - m1), 0.0, 1.0)
+    leave = np.where(ok[:, :-1] & ~ok[:, 1:], t, 1.0).min(axis=-1)  # first margin to fail
+    enter = np.where(~ok[:, :-1] & ok[:, 1:], t, 0.0).max(axis=-1)  # last margin to recover
+    edges = np.diff(np.pad(feas.view(np.int8), ((0, 0), (1, 1))), axis=1)
+    rows, i = np.nonzero(edges == 1)
+    _, j = np.nonzero(edges == -1)
+    j = j - 1  # last feasible sample of the run
+    if len(rows) == 0:
+        return np.full(P, np.nan)
+    ip, jn = np.maximum(i - 1, 0), np.minimum(j + 1, G - 1)
+    p_start = np.where(i > 0, ph[rows, ip] + enter[rows, ip] * (ph[rows, i] - ph[rows, ip]),
+                       ph[rows, i])
+    jl = np.minimum(j, G - 2)
+    p_end = np.where(j < G - 1, ph[rows, j] + leave[rows, jl] * (ph[rows, jn] - ph[rows, j]),
+                     ph[rows, j])
+    z0, z1 = d1 + r2 * np.cos(p_start), d1 + r2 * np.cos(p_end)
+    width = np.abs(z1 - z0)
+    pose = rows // (A * B)
+    order = np.lexsort((-width, pose))
+    first = order[np.flatnonzero(np.diff(np.concatenate([[-1], pose[order]])))]
+    out = np.full(P, np.nan)
+    out[pose[first]] = 0.5 * (z0[first] + z1[first])
+    return out
+
+
+def merge_intervals(intervals, gap: float = 1e-12) -> list[tuple[float, float]]:
+    """The union of intervals [(lo, hi, ...), ...] as sorted disjoint [(lo, hi), ...]."""
+    out: list[list[float]] = []
+    for lo, hi, *_ in sorted(intervals):
+        if out and lo <= out[-1][1] + gap:
+            out[-1][1] = max(out[-1][1], hi)
+        else:
+            out.append([lo, hi])
+    return [(float(lo), float(hi)) for lo, hi in out]
+
+
+#: Samples along an arc for the exact interval search and the floating elbow: 32 Chebyshev
+#: points and 30 geometric ones (ratio 3, down to 5e-15 of the arc) toward each end.
+ELBOW_PATTERN = elbow_pattern(32, 3.0, 30)
+#: The coarse pattern of the batched default elbow.
+ELBOW_PATTERN_COARSE = elbow_pattern(24, 4.0, 10)
