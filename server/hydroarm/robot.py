@@ -8,16 +8,19 @@ parameter of the redundant arm, and the joint <-> actuator maps. Pure numpy, no 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from . import selection
 from .actuation import RpyWristCylinders
 from .kinematics import dh as dhmod
 from .kinematics import ik as iksolvers
 from .kinematics.rotations import check_pose, check_pose_single
 from .model import ModelError, RobotModel, read_model
+from .selection import Choice
+
+__all__ = ["Choice", "Robot", "load_robot"]
 
 #: Slack (rad) when testing a computed solution against the joint limits: a configuration
 #: sampled exactly on a limit comes back within rounding of it.
@@ -26,19 +29,6 @@ LIMIT_SLACK = 1e-9
 STROKE_SLACK = 1e-9
 #: Two IK solutions closer than this (rad, max-abs) are the same solution.
 SAME_SOLUTION = 1e-9
-
-
-@dataclass(frozen=True)
-class Choice:
-    """The IK solution picked near a reference configuration, or why none was."""
-
-    joints: np.ndarray | None
-    branch: int | None
-    reason: str | None
-
-    @property
-    def ok(self) -> bool:
-        return self.joints is not None
 
 
 class Robot:
@@ -72,6 +62,8 @@ class Robot:
         self._lo = np.where(self.continuous, -np.inf, self.joint_limits[:, 0]) - LIMIT_SLACK
         self._hi = np.where(self.continuous, np.inf, self.joint_limits[:, 1]) + LIMIT_SLACK
         self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
+        self._continuous_list = [bool(c) for c in self.continuous]
+        self.stroke_slack = STROKE_SLACK
         self._tool_is_translation = bool(np.allclose(model.tool[:3, :3], np.eye(3), atol=0))
         self._tool_translation = tuple(model.tool[:3, 3].tolist())
         family = model.ik_family
@@ -87,6 +79,7 @@ class Robot:
             raise ModelError(f"{model.path}: {exc}") from exc
         self.ik_family = family
         self.redundant = family == "elbow_height"
+        self._default_elbow_limits = self._build_elbow_limits(None) if self.redundant else None
 
     def __repr__(self) -> str:
         return f"Robot({self.id!r}, dof={self.dof}, convention={self.convention!r})"
@@ -181,10 +174,14 @@ class Robot:
         T07 = self._flange_pose_single(T)
         z4 = self._elbow_value(elbow)
         if self.redundant and z4 is None:
-            z4 = float(self._default_elbows(np.asarray(T07)[None])[0])
+            z4 = float(selection.default_elbows(self, np.asarray(T07)[None])[0])
             if not math.isfinite(z4):
                 return np.empty((0, self.dof)), np.empty(0, dtype=int)
-        sols = self._solve_single(T07, z4)
+            sols = self._solve_single(T07, z4)
+            if not sols:  # the coarse middle missed: take the exact intervals' (see ik_batch)
+                sols = self._solve_single(T07, selection.exact_default_elbow(self, T07))
+        else:
+            sols = self._solve_single(T07, z4)
         if not sols:
             return np.empty((0, self.dof)), np.empty(0, dtype=int)
         return np.array([s[0] for s in sols]), np.array([s[1] for s in sols])
@@ -207,33 +204,22 @@ class Robot:
         z4 = None
         if self.redundant:
             if elbow is None:
-                z4 = self._default_elbows(T07)
+                z4 = selection.default_elbows(self, T07)
             else:
                 z4 = np.broadcast_to(np.asarray(elbow, dtype=float), (N,))
                 if not np.all(np.isfinite(z4)):
                     raise ValueError("elbow contains NaN or infinity")
         q, pose, _ = self._solve_batch(T07, z4)
+        if self.redundant and elbow is None:
+            # A coarse default middle that has no solution (a dip the coarse samples missed):
+            # the exact intervals' middle instead.
+            missed = np.setdiff1d(np.flatnonzero(np.isfinite(z4)), pose)
+            if len(missed):
+                z_fix = np.array([selection.exact_default_elbow(self, T07[i]) for i in missed])
+                q2, p2, _ = self._solve_batch(T07[missed], z_fix)
+                q, pose = np.concatenate([q, q2]), np.concatenate([pose, missed[p2]])
         order = np.argsort(pose, kind="stable")
         return q[order], pose[order]
-
-    def _default_elbows(self, T07: np.ndarray, samples: int = 121) -> np.ndarray:
-        """Per pose (N, 4, 4): the middle of the widest run of feasible sampled z4 (NaN if none)."""
-        N = T07.shape[0]
-        z_lo, z_hi = self.elbow_bounds()
-        a4 = self.dh[3, 0]
-        lo = np.maximum(z_lo, T07[:, 2, 3] - a4)
-        hi = np.minimum(z_hi, T07[:, 2, 3] + a4)
-        z = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, samples)  # (N, S)
-        _, pose, _ = self._solve_batch(np.repeat(T07, samples, axis=0), z.reshape(-1))
-        hits = np.bincount(pose, minlength=N * samples).reshape(N, samples)
-        ok = (hits > 0) & (hi >= lo)[:, None]
-        out = np.full(N, np.nan)
-        for i in np.flatnonzero(ok.any(axis=1)):
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], ok[i].astype(int), [0]])))
-            starts, stops = edges[::2], edges[1::2] - 1
-            k = int(np.argmax(stops - starts))
-            out[i] = 0.5 * (z[i, starts[k]] + z[i, stops[k]])
-        return out
 
     # -- choosing a solution -----------------------------------------------------------------
     def distance(self, q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
@@ -244,14 +230,10 @@ class Robot:
 
     def branch(self, q: np.ndarray) -> int:
         """The IK branch id of configuration q: that of its own pose's solution equal to it."""
-        q = self._joints(q)
-        sols, branches = self.ik_branches(self.fk(q), self.elbow(q) if self.redundant else None)
-        if len(sols) == 0:
-            raise ValueError("configuration is outside the limits: it has no branch")
-        return int(branches[int(np.argmin(self.distance(sols, q)))])
+        return selection.branch_of(self, q)
 
     def solve_near(self, T: np.ndarray, q_ref: np.ndarray, elbow: float | None = None,
-                   merge_tolerance: float = 0.05) -> Choice:
+                   merge_tolerance: float = selection.MERGE_TOLERANCE) -> Choice:
         """The solution for T nearest to q_ref that needs no branch change.
 
         The nearest solution is taken if it is on q_ref's branch or within ``merge_tolerance``
@@ -259,60 +241,11 @@ class Robot:
         on q_ref's branch; if there is none the target is refused: a target never flips the
         elbow or the wrist silently. Continuous joints are unwrapped next to q_ref.
 
-        For the redundant arm, ``elbow`` holds the elbow height z4; None lets it float: the z4
-        whose solution is nearest to q_ref (least joint motion) is searched around q_ref's.
+        For the redundant arm, ``elbow`` holds the elbow height z4; None lets it float: the
+        feasible z4 whose solution is nearest to q_ref (least joint motion) over the pose's
+        whole self-motion. The policy lives in ``hydroarm.selection``.
         """
-        q_ref = self._joints(q_ref)
-        if self.redundant and elbow is None:
-            return self._solve_near_floating(T, q_ref, merge_tolerance)
-        sols, branches = self.ik_branches(T, elbow)
-        return self._pick(sols, branches, q_ref, self.branch(q_ref), merge_tolerance)
-
-    def _pick(self, sols, branches, q_ref, ref_branch, merge_tolerance) -> Choice:
-        if len(sols) == 0:
-            where = " at this elbow height" if self.redundant else ""
-            return Choice(None, None, "out of reach: no solution inside the joint and "
-                                      f"actuator limits{where}")
-        dist = self.distance(sols, q_ref)
-        i = int(np.argmin(dist))
-        if branches[i] != ref_branch and dist[i] > merge_tolerance:
-            same = branches == ref_branch
-            if not np.any(same):
-                return Choice(None, None, "needs a branch change (the arm would flip "
-                                          "configuration): refused")
-            i = int(np.argmin(np.where(same, dist, np.inf)))
-        q = sols[i]
-        wrapped = q_ref + (q - q_ref + np.pi) % (2 * np.pi) - np.pi
-        return Choice(np.where(self.continuous, wrapped, q), int(branches[i]), None)
-
-    def _solve_near_floating(self, T, q_ref, merge_tolerance) -> Choice:
-        T07 = np.asarray(self._flange_pose_single(T))
-        ref_branch = self.branch(q_ref)
-        z_ref = float(self.elbow(q_ref))
-        z_lo, z_hi = self.elbow_bounds()
-        a4 = self.dh[3, 0]
-        z_lo, z_hi = max(z_lo, T07[2, 3] - a4), min(z_hi, T07[2, 3] + a4)
-        if z_lo > z_hi:
-            return self._pick(np.empty((0, self.dof)), np.empty(0), q_ref, ref_branch, 0)
-        best: Choice | None = None
-        # Near q_ref's elbow first, then the whole interval; each coarse hit refined once.
-        for half_width, n in ((0.05, 41), (z_hi - z_lo, 241)):
-            z = np.unique(np.clip(np.append(z_ref + np.linspace(-half_width, half_width, n),
-                                            z_ref), z_lo, z_hi))
-            choice, z_best = self._pick_over_elbows(T07, z, q_ref, ref_branch, merge_tolerance)
-            if choice.ok:
-                step = 2.0 * half_width / (n - 1)
-                z = np.clip(z_best + np.linspace(-step, step, 21), z_lo, z_hi)
-                best = self._pick_over_elbows(T07, z, q_ref, ref_branch, merge_tolerance)[0]
-                break
-        return best if best is not None else choice
-
-    def _pick_over_elbows(self, T07, z, q_ref, ref_branch, merge_tolerance):
-        q, _, branch = self._solve_batch(np.broadcast_to(T07, (len(z), 4, 4)), z)
-        choice = self._pick(q, branch, q_ref, ref_branch, merge_tolerance)
-        if not choice.ok:
-            return choice, None
-        return choice, float(self.elbow(choice.joints))
+        return selection.solve_near(self, T, q_ref, elbow, merge_tolerance)
 
     # -- redundancy: the elbow height of the 7-DOF arm -------------------------------------
     def elbow(self, q: np.ndarray) -> np.ndarray | float:
@@ -323,65 +256,94 @@ class Robot:
         z4 = iksolvers.elbow_of_theta2(self.dh, q[..., 1] + self.dh[1, 3])
         return float(z4) if z4.ndim == 0 else z4
 
-    def elbow_range(self, T: np.ndarray, samples: int = 721,
-                    include: tuple[float, ...] = ()) -> list[tuple[float, float]]:
-        """Feasible elbow-height intervals [(lo, hi), ...] for a pose (m), limits included.
+    def elbow_range(self, T: np.ndarray,
+                    actuator_bounds: tuple[np.ndarray, np.ndarray] | None = None, *,
+                    branches: bool = False, include: tuple[float, ...] = (),
+                    samples: int | None = None) -> list[tuple]:
+        """Feasible elbow-height intervals of a pose (m), every limit included.
 
-        Eq. (24) (the sphere around the wrist centre and the reach of q2) gives the outer
-        interval; inside it every joint limit and the wrist strokes cut it further. Found by
-        sampling (``samples`` points, plus the elbow heights in ``include``, e.g. the current
-        one, so an interval narrower than the spacing around it is not missed), then each end
-        refined by bisection to 1e-10 m.
+        Returns the union ``[(lo, hi), ...]``, sorted and disjoint; with ``branches=True``
+        the intervals of each IK branch ``[(lo, hi, branch), ...]`` (sorted by lo), which is
+        what a move of z4 with the tool held can use: the solution is continuous along one
+        branch's interval, and branches meet only at the interval ends where z4 is extremal.
+
+        ``actuator_bounds=(lo, hi)``: per-actuator position bounds (n_act,) to use instead of
+        the strokes (e.g. the tighter ones the motion generator keeps); a z4 is then feasible
+        where some solution has ``lo <= actuators(q) <= hi`` and q inside the joint box.
+
+        The ends are computed, not sampled: Eq. (24)'s outer interval is tightened to the
+        folds of the self-motion (circle intersections, closed form), and every joint limit
+        and stroke limit is a margin along the self-motion whose zeros are found to 1e-12
+        (``kinematics.ik.elbow_intervals``). ``include``: elbow heights whose feasibility is
+        decided exactly at them (e.g. the current one). ``samples`` is ignored (kept for
+        callers of the sampled version).
         """
         if not self.redundant:
             raise ValueError(f"{self.id} is not redundant: it has no elbow parameter")
-        return self._elbow_intervals(np.asarray(self._flange_pose_single(T)), samples, include)
+        T07 = self._flange_pose_single(T)
+        lim = self._elbow_limits(actuator_bounds)
+        grid = iksolvers.elbow_grid(self.dh, T07, lim, iksolvers.ELBOW_PATTERN,
+                                    tuple(float(z) for z in include))
+        if grid is None:
+            return []
+        intervals = iksolvers.elbow_intervals(self.dh, grid, lim)
+        return intervals if branches else iksolvers.merge_intervals(intervals)
 
     def elbow_bounds(self) -> tuple[float, float]:
-        """The z4 reach of q2 over its limits (Eq. 24, first terms)."""
-        th = np.linspace(*self.joint_limits[1], 721) + self.dh[1, 3]
-        z = iksolvers.elbow_of_theta2(self.dh, th)
-        return float(z.min()), float(z.max())
+        """The z4 reach of q2 over its limits (Eq. 24, first terms), in closed form."""
+        _, d1, r2, beta, _, _, off2 = iksolvers.elbow_geometry(self.dh)
+        p0, p1 = self.joint_limits[1] + off2 + beta
+        z = [d1 + r2 * math.cos(p0), d1 + r2 * math.cos(p1)]
+        for extremum in (0.0, math.pi):  # z4 = d1 +- r2 where phi passes 0 or pi
+            if p0 + (extremum - p0) % (2 * math.pi) <= p1:
+                z.append(d1 + r2 * math.cos(extremum))
+        return float(min(z)), float(max(z))
 
-    def _elbow_intervals(self, T07: np.ndarray, samples: int = 721,
-                         include: tuple[float, ...] = ()) -> list[tuple[float, float]]:
-        a4 = self.dh[3, 0]
-        z5 = T07[2, 3]
-        zmin, zmax = self.elbow_bounds()
-        lo, hi = max(zmin, z5 - a4), min(zmax, z5 + a4)
-        if lo > hi:
-            return []
-        z = np.unique(np.concatenate([np.linspace(lo, hi, samples),
-                                      np.clip(np.asarray(include, dtype=float), lo, hi)]))
+    def _elbow_limits(self, actuator_bounds=None) -> iksolvers.ElbowLimits:
+        if actuator_bounds is None:
+            return self._default_elbow_limits
+        return self._build_elbow_limits(actuator_bounds)
 
-        def feasible(zs: np.ndarray) -> np.ndarray:
-            Ts = np.broadcast_to(T07, (len(zs), 4, 4))
-            return np.bincount(self._solve_batch(Ts, zs)[1], minlength=len(zs)) > 0
-
-        ok = feasible(z)
-        if not np.any(ok):
-            return []
-        edges = np.flatnonzero(np.diff(ok.astype(int)))
-        # Bisect every edge at once: a = feasible side, b = infeasible side.
-        a = np.where(ok[edges], z[edges], z[edges + 1])
-        b = np.where(ok[edges], z[edges + 1], z[edges])
-        for _ in range(40):
-            if len(a) == 0 or np.max(np.abs(a - b)) < 1e-10:
-                break
-            mid = 0.5 * (a + b)
-            fm = feasible(mid)
-            a, b = np.where(fm, mid, a), np.where(fm, b, mid)
-        bounds = dict(zip(edges.tolist(), a.tolist(), strict=True))
-        out, start = [], (z[0] if ok[0] else None)
-        for i in range(len(z) - 1):
-            if ok[i] != ok[i + 1]:
-                if ok[i]:
-                    out.append((float(start), float(bounds[i])))
+    def _build_elbow_limits(self, actuator_bounds) -> iksolvers.ElbowLimits:
+        """The limits of the self-motion as margins: the joint box, tightened by single-joint
+        actuator bounds (monotone in their joint), and the strokes of the wrist cylinders."""
+        lo, hi = self._lo.copy(), self._hi.copy()
+        if actuator_bounds is not None:
+            a_lo, a_hi = (np.asarray(b, dtype=float).reshape(-1) for b in actuator_bounds)
+            n = len(self.actuator_names)
+            if a_lo.shape != (n,) or a_hi.shape != (n,):
+                raise ValueError(f"actuator_bounds must be two arrays of {n} bounds")
+        wrists, col = [], 0
+        for act in self._actuators:
+            k = len(act.names)
+            if actuator_bounds is None:
+                bounds = act.limits if k > 1 else None
+            else:
+                bounds = np.stack([a_lo[col:col + k], a_hi[col:col + k]], axis=-1)
+            col += k
+            if k > 1:
+                limits = np.asarray(act.limits, dtype=float)
+                b = np.asarray(bounds, dtype=float).reshape(k, 2)
+                wrists.append((act, np.maximum(b[:, 0], limits[:, 0] - STROKE_SLACK),
+                               np.minimum(b[:, 1], limits[:, 1] + STROKE_SLACK)))
+            elif bounds is not None:  # one joint, monotone in it: a tighter joint box
+                j = act.joints[0]
+                x = np.asarray(bounds[0], dtype=float)
+                if self.continuous[j]:
+                    if not np.all(np.isfinite(x)):
+                        continue
                 else:
-                    start = bounds[i]
-        if ok[-1]:
-            out.append((float(start), float(z[-1])))
-        return out
+                    at_box = np.zeros((2, self.dof))
+                    at_box[:, j] = self.joint_limits[j]
+                    x_box = np.sort(act.positions(at_box)[:, 0])
+                    x = np.clip(x, x_box[0], x_box[1])
+                ends = np.asarray(act.joint_values(x), dtype=float)
+                lo[j], hi[j] = max(lo[j], ends.min()), min(hi[j], ends.max())
+        extra = {}
+        if wrists:
+            extra = dict(extra=_stroke_margins(wrists), extra_single=_stroke_margins_single(
+                wrists), n_extra=2 * len(wrists))
+        return iksolvers.elbow_limits(self.dh, lo, hi, **extra)
 
     # -- actuators ------------------------------------------------------------------------
     def actuators(self, q: np.ndarray) -> np.ndarray:
@@ -418,6 +380,61 @@ class Robot:
     def wrist(self) -> RpyWristCylinders | None:
         """The RPY wrist mechanism, if this arm has one."""
         return self._wrists[0] if self._wrists else None
+
+
+def _squared_lengths(w: RpyWristCylinders):
+    """|AB|^2 and |CD|^2 of a wrist as ``k0 + k1 sin th + k2 cos th`` and
+    ``m0 + m1 sin ps cos th + m2 cos ps`` (Eqs. 7, 8 expanded; Eqs. 9, 10 are the same)."""
+    k = (w.b ** 2 + w.x_A ** 2 + w.y_A ** 2 + (w.z_B - w.z_A) ** 2, -2.0 * w.b * w.x_A,
+         2.0 * w.b * w.y_A)
+    m = (w.d ** 2 + w.x_C ** 2 + w.z_C ** 2, -2.0 * w.d * w.x_C, -2.0 * w.d * w.z_C)
+    return k, m
+
+
+def _stroke_margins(wrists):
+    """Vectorised stroke margins (..., 2 per wrist), in squared cylinder lengths:
+    ``half width - |L^2 - centre|`` over [(l0 + lo)^2, (l0 + hi)^2], zero where the stroke is
+    at a bound (cheaper than the strokes themselves, and the same zeros)."""
+    terms = []
+    for w, lo, hi in wrists:
+        k, m = _squared_lengths(w)
+        Lp = ((w.l0p + lo[0]) ** 2, (w.l0p + hi[0]) ** 2)
+        Ly = ((w.l0y + lo[1]) ** 2, (w.l0y + hi[1]) ** 2)
+        terms.append((w.pitch_joint, w.yaw_joint, k, m, 0.5 * (Lp[0] + Lp[1]),
+                      0.5 * (Lp[1] - Lp[0]), 0.5 * (Ly[0] + Ly[1]), 0.5 * (Ly[1] - Ly[0])))
+
+    def margins(q: np.ndarray) -> np.ndarray:
+        out = []
+        for jp, jy, k, m, cp, hp, cy, hy in terms:
+            th, ps = q[..., jp], q[..., jy]
+            ct = np.cos(th)
+            Lp2 = k[0] + k[1] * np.sin(th) + k[2] * ct
+            Ly2 = m[0] + m[1] * np.sin(ps) * ct + m[2] * np.cos(ps)
+            out += [hp - np.abs(Lp2 - cp), hy - np.abs(Ly2 - cy)]
+        return np.stack(out, axis=-1)
+    return margins
+
+
+def _stroke_margins_single(wrists):
+    """``_stroke_margins`` for one configuration in plain floats."""
+    terms = []
+    for w, lo, hi in wrists:
+        k, m = _squared_lengths(w)
+        Lp = ((w.l0p + lo[0]) ** 2, (w.l0p + hi[0]) ** 2)
+        Ly = ((w.l0y + lo[1]) ** 2, (w.l0y + hi[1]) ** 2)
+        terms.append((w.pitch_joint, w.yaw_joint, *k, *m, float(0.5 * (Lp[0] + Lp[1])),
+                      float(0.5 * (Lp[1] - Lp[0])), float(0.5 * (Ly[0] + Ly[1])),
+                      float(0.5 * (Ly[1] - Ly[0]))))
+
+    def margins(q) -> list[float]:
+        out = []
+        for jp, jy, k0, k1, k2, m0, m1, m2, cp, hp, cy, hy in terms:
+            th, ps = q[jp], q[jy]
+            ct = math.cos(th)
+            out.append(hp - abs(k0 + k1 * math.sin(th) + k2 * ct - cp))
+            out.append(hy - abs(m0 + m1 * math.sin(ps) * ct + m2 * math.cos(ps) - cy))
+        return out
+    return margins
 
 
 def load_robot(name_or_path: str | Path) -> Robot:
