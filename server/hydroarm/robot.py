@@ -274,19 +274,28 @@ class Robot:
         The ends are computed, not sampled: Eq. (24)'s outer interval is tightened to the
         folds of the self-motion (circle intersections, closed form), and every joint limit
         and stroke limit is a margin along the self-motion whose zeros are found to 1e-12
-        (``kinematics.ik.elbow_intervals``). ``include``: elbow heights whose feasibility is
-        decided exactly at them (e.g. the current one). ``samples`` is ignored (kept for
-        callers of the sampled version).
+        (``kinematics.ik.elbow_intervals``). That holds every z4 whose solutions are isolated;
+        closer than ~1e-6 rad to the stretched elbow (q4 = 0) the feasible z4 near the fold
+        are a few ulps wide, which no double-precision sampling resolves. ``include``: elbow
+        heights decided by the IK itself (e.g. the current one): each one where ``ik`` finds a
+        solution inside the limits is in the result, as a point if nothing wider holds it.
+        ``samples`` is ignored (kept for callers of the sampled version).
         """
         if not self.redundant:
             raise ValueError(f"{self.id} is not redundant: it has no elbow parameter")
         T07 = self._flange_pose_single(T)
         lim = self._elbow_limits(actuator_bounds)
-        grid = iksolvers.elbow_grid(self.dh, T07, lim, iksolvers.ELBOW_PATTERN,
-                                    tuple(float(z) for z in include))
+        include = tuple(self._elbow_value(z) for z in include)
+        grid = iksolvers.elbow_grid(self.dh, T07, lim, iksolvers.ELBOW_PATTERN, include)
         if grid is None:
             return []
         intervals = iksolvers.elbow_intervals(self.dh, grid, lim)
+        for z in include:  # decided by the IK itself: reported wherever it finds a solution
+            for q, branch in self._solve_single(T07, z):
+                if iksolvers.within_elbow_limits(self.dh, q, lim) and not any(
+                        lo <= z <= hi and b == branch for lo, hi, b in intervals):
+                    intervals.append((z, z, branch))
+        intervals.sort()
         return intervals if branches else iksolvers.merge_intervals(intervals)
 
     def elbow_bounds(self) -> tuple[float, float]:
@@ -305,8 +314,14 @@ class Robot:
         return self._build_elbow_limits(actuator_bounds)
 
     def _build_elbow_limits(self, actuator_bounds) -> iksolvers.ElbowLimits:
-        """The limits of the self-motion as margins: the joint box, tightened by single-joint
-        actuator bounds (monotone in their joint), and the strokes of the wrist cylinders."""
+        """The limits along the self-motion as margins (``kinematics.ik.ElbowLimits``).
+
+        The joint box with the IK's slack; a single-joint actuator's bounds (monotone in its
+        joint) as a tighter box; a wrist's pitch stroke, monotone in pitch over the pitch
+        range (its singularity G11 = 0 lies outside, Eq. 14; checked here), as a pitch
+        interval too; the yaw stroke, which depends on pitch and yaw, as a margin. Without
+        ``actuator_bounds`` the strokes are those ``within_limits`` checks (the wrists').
+        """
         lo, hi = self._lo.copy(), self._hi.copy()
         if actuator_bounds is not None:
             a_lo, a_hi = (np.asarray(b, dtype=float).reshape(-1) for b in actuator_bounds)
@@ -316,34 +331,51 @@ class Robot:
         wrists, col = [], 0
         for act in self._actuators:
             k = len(act.names)
-            if actuator_bounds is None:
-                bounds = act.limits if k > 1 else None
-            else:
-                bounds = np.stack([a_lo[col:col + k], a_hi[col:col + k]], axis=-1)
-            col += k
-            if k > 1:
-                limits = np.asarray(act.limits, dtype=float)
-                b = np.asarray(bounds, dtype=float).reshape(k, 2)
-                wrists.append((act, np.maximum(b[:, 0], limits[:, 0] - STROKE_SLACK),
-                               np.minimum(b[:, 1], limits[:, 1] + STROKE_SLACK)))
-            elif bounds is not None:  # one joint, monotone in it: a tighter joint box
+            if isinstance(act, RpyWristCylinders):
+                stroke = np.asarray(act.limits, dtype=float)
+                b_lo, b_hi = stroke[:, 0] - STROKE_SLACK, stroke[:, 1] + STROKE_SLACK
+                if actuator_bounds is not None:
+                    b_lo = np.maximum(b_lo, a_lo[col:col + k])
+                    b_hi = np.minimum(b_hi, a_hi[col:col + k])
+                j = act.pitch_joint
+                th = np.linspace(*self.joint_limits[j], 65)
+                pitch_monotone = bool(np.all(np.diff(act.pitch_length(th)) > 0)
+                                      or np.all(np.diff(act.pitch_length(th)) < 0))
+                if pitch_monotone:
+                    lo[j], hi[j] = self._joint_interval(
+                        j, lo[j], hi[j], lambda t, w=act: w.pitch_length(t) - w.l0p,
+                        act.pitch_from_stroke, b_lo[0], b_hi[0])
+                wrists.append((act, b_lo, b_hi, not pitch_monotone))
+            elif actuator_bounds is not None and k == 1:
                 j = act.joints[0]
-                x = np.asarray(bounds[0], dtype=float)
-                if self.continuous[j]:
-                    if not np.all(np.isfinite(x)):
-                        continue
-                else:
-                    at_box = np.zeros((2, self.dof))
-                    at_box[:, j] = self.joint_limits[j]
-                    x_box = np.sort(act.positions(at_box)[:, 0])
-                    x = np.clip(x, x_box[0], x_box[1])
-                ends = np.asarray(act.joint_values(x), dtype=float)
-                lo[j], hi[j] = max(lo[j], ends.min()), min(hi[j], ends.max())
+
+                def x_of_q(qj, act=act, j=j):
+                    q = np.zeros((len(qj), self.dof))
+                    q[:, j] = qj
+                    return act.positions(q)[:, 0]
+                lo[j], hi[j] = self._joint_interval(j, lo[j], hi[j], x_of_q, act.joint_values,
+                                                    a_lo[col], a_hi[col])
+            elif actuator_bounds is not None:
+                raise ValueError(f"actuator {act.names} of kind {act.kind!r}: no bounds rule")
+            col += k
         extra = {}
         if wrists:
-            extra = dict(extra=_stroke_margins(wrists), extra_single=_stroke_margins_single(
-                wrists), n_extra=2 * len(wrists))
+            margins, margins_single, n_extra = _stroke_margins(wrists)
+            extra = dict(extra=margins, extra_single=margins_single, n_extra=n_extra)
         return iksolvers.elbow_limits(self.dh, lo, hi, **extra)
+
+    def _joint_interval(self, j: int, q_lo: float, q_hi: float, x_of_q, q_of_x, x_lo: float,
+                        x_hi: float) -> tuple[float, float]:
+        """[q_lo, q_hi] narrowed to where x_lo <= x(q_j) <= x_hi, x monotone in q_j."""
+        x = np.array([x_lo, x_hi], dtype=float)
+        if self.continuous[j]:
+            if not np.all(np.isfinite(x)):
+                return q_lo, q_hi
+        else:
+            x_box = x_of_q(np.asarray(self.joint_limits[j], dtype=float))
+            x = np.clip(x, x_box.min(), x_box.max())
+        ends = np.asarray(q_of_x(x), dtype=float)
+        return max(q_lo, float(ends.min())), min(q_hi, float(ends.max()))
 
     # -- actuators ------------------------------------------------------------------------
     def actuators(self, q: np.ndarray) -> np.ndarray:
@@ -392,49 +424,40 @@ def _squared_lengths(w: RpyWristCylinders):
 
 
 def _stroke_margins(wrists):
-    """Vectorised stroke margins (..., 2 per wrist), in squared cylinder lengths:
-    ``half width - |L^2 - centre|`` over [(l0 + lo)^2, (l0 + hi)^2], zero where the stroke is
-    at a bound (cheaper than the strokes themselves, and the same zeros)."""
+    """Stroke margins of the wrists [(wrist, lo (2,), hi (2,), with_pitch), ...], vectorised
+    and for one configuration in plain floats: ``half width - |L^2 - centre|`` over the squared
+    cylinder lengths [(l0 + lo)^2, (l0 + hi)^2], zero where a stroke is at a bound (cheaper than
+    the strokes, same zeros). The yaw stroke always; the pitch stroke when it is not already a
+    pitch interval. Returns (margins, margins_single, count)."""
     terms = []
-    for w, lo, hi in wrists:
+    for w, lo, hi, with_pitch in wrists:
         k, m = _squared_lengths(w)
         Lp = ((w.l0p + lo[0]) ** 2, (w.l0p + hi[0]) ** 2)
         Ly = ((w.l0y + lo[1]) ** 2, (w.l0y + hi[1]) ** 2)
-        terms.append((w.pitch_joint, w.yaw_joint, k, m, 0.5 * (Lp[0] + Lp[1]),
-                      0.5 * (Lp[1] - Lp[0]), 0.5 * (Ly[0] + Ly[1]), 0.5 * (Ly[1] - Ly[0])))
+        terms.append((w.pitch_joint, w.yaw_joint, with_pitch, *k, *m,
+                      float(0.5 * (Lp[0] + Lp[1])), float(0.5 * (Lp[1] - Lp[0])),
+                      float(0.5 * (Ly[0] + Ly[1])), float(0.5 * (Ly[1] - Ly[0]))))
 
     def margins(q: np.ndarray) -> np.ndarray:
         out = []
-        for jp, jy, k, m, cp, hp, cy, hy in terms:
+        for jp, jy, with_pitch, k0, k1, k2, m0, m1, m2, cp, hp, cy, hy in terms:
             th, ps = q[..., jp], q[..., jy]
             ct = np.cos(th)
-            Lp2 = k[0] + k[1] * np.sin(th) + k[2] * ct
-            Ly2 = m[0] + m[1] * np.sin(ps) * ct + m[2] * np.cos(ps)
-            out += [hp - np.abs(Lp2 - cp), hy - np.abs(Ly2 - cy)]
+            if with_pitch:
+                out.append(hp - np.abs(k0 + k1 * np.sin(th) + k2 * ct - cp))
+            out.append(hy - np.abs(m0 + m1 * np.sin(ps) * ct + m2 * np.cos(ps) - cy))
         return np.stack(out, axis=-1)
-    return margins
 
-
-def _stroke_margins_single(wrists):
-    """``_stroke_margins`` for one configuration in plain floats."""
-    terms = []
-    for w, lo, hi in wrists:
-        k, m = _squared_lengths(w)
-        Lp = ((w.l0p + lo[0]) ** 2, (w.l0p + hi[0]) ** 2)
-        Ly = ((w.l0y + lo[1]) ** 2, (w.l0y + hi[1]) ** 2)
-        terms.append((w.pitch_joint, w.yaw_joint, *k, *m, float(0.5 * (Lp[0] + Lp[1])),
-                      float(0.5 * (Lp[1] - Lp[0])), float(0.5 * (Ly[0] + Ly[1])),
-                      float(0.5 * (Ly[1] - Ly[0]))))
-
-    def margins(q) -> list[float]:
+    def margins_single(q) -> list[float]:
         out = []
-        for jp, jy, k0, k1, k2, m0, m1, m2, cp, hp, cy, hy in terms:
+        for jp, jy, with_pitch, k0, k1, k2, m0, m1, m2, cp, hp, cy, hy in terms:
             th, ps = q[jp], q[jy]
             ct = math.cos(th)
-            out.append(hp - abs(k0 + k1 * math.sin(th) + k2 * ct - cp))
+            if with_pitch:
+                out.append(hp - abs(k0 + k1 * math.sin(th) + k2 * ct - cp))
             out.append(hy - abs(m0 + m1 * math.sin(ps) * ct + m2 * math.cos(ps) - cy))
         return out
-    return margins
+    return margins, margins_single, sum(2 if t[2] else 1 for t in terms)
 
 
 def load_robot(name_or_path: str | Path) -> Robot:

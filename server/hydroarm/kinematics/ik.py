@@ -680,19 +680,36 @@ def elbow_feasible_point(dh, T: list, phi: float, k1: int, kw: int, lim: ElbowLi
     return q
 
 
+def within_elbow_limits(dh: np.ndarray, q, lim: ElbowLimits) -> bool:
+    """Whether one configuration (plain floats) meets ``lim``: q2 through ``phi_range``, the
+    other joints' margins and the extra ones."""
+    _, _, _, beta, _, _, off2 = elbow_geometry(dh)
+    if not lim.phi_range[0] <= q[1] + off2 + beta <= lim.phi_range[1]:
+        return False
+    for j, c, w in zip(lim.joints, lim.centre.tolist(), lim.half_width.tolist(), strict=True):
+        if abs(_wrap1(q[j] - c)) > w:
+            return False
+    return lim.extra_single is None or min(lim.extra_single(q)) >= 0.0
+
+
 def _boundary(f, x_ok: float, f_ok: float, x_bad: float, f_bad: float, xtol: float) -> float:
     """Where f turns from >= 0 (at x_ok) to < 0 (at x_bad): the last point found on the ok side.
 
     Chandrupatla's bracketing method (inverse quadratic steps where safe, else bisection),
-    stopped when the bracket is below ``xtol``.
+    stopped when the bracket is below ``xtol`` (or 1e-4 of the starting one, if smaller).
     """
     a, fa, b, fb = x_bad, f_bad, x_ok, f_ok  # a: newest point, b: the other bracket end
     c, fc = a, fa
+    # Next to a fold whole cells are far below 1e-12: resolve to a part in 1e4 of the cell,
+    # down to a few ulps.
+    xtol = max(min(xtol, 1e-4 * abs(x_ok - x_bad)), 4.0 * math.ulp(max(abs(a), abs(b))))
     t = min(0.99, max(0.01, fa / (fa - fb)))  # the secant step first
     for _ in range(100):
         if abs(b - a) <= xtol:
             break
         xt = a + t * (b - a)
+        if xt in (a, b):
+            break
         ft = f(xt)
         if (ft >= 0.0) == (fa >= 0.0):
             c, fc = a, fa
@@ -739,27 +756,69 @@ class ElbowGrid:
         return b // nw, lim.wrist_roots[b % nw]
 
 
+#: Samples uniform in the sweep angle of q3 next to a near-stretched fold (see _sweep_samples).
+SWEEP_SAMPLES = 60
+
+
+def _sweep_samples(dh, W, end: float, inward: float, length: float) -> list[float]:
+    """Samples next to an arc end where the near-stretched elbow sweeps q3 (and the wrist).
+
+    Near an end S^2 = (rw sin rel)^2 ~ S0^2 + kappa delta and x2 . v ~ d0 = +-a4 sin q4, so q3
+    turns by atan(S / |d0|): through 90 deg within delta ~ d0^2 / kappa, which for q4 -> 0 is
+    far below the pattern's spacing. Returns phi at angles uniform over (0, 90) deg when that
+    sweep lies within 1e-3 of the arc, else nothing.
+    """
+    a1, d1, _, beta, a4, _, _ = elbow_geometry(dh)
+    a2, d3 = float(dh[1, 0]), float(dh[2, 2])
+    rw2 = W[0] * W[0] + W[1] * W[1]
+
+    def s2_dot_x(phi: float) -> tuple[float, float]:
+        c2, s2 = math.cos(phi - beta), math.sin(phi - beta)
+        rho = a1 + a2 * c2 + d3 * s2
+        dz = W[2] - (d1 + d3 * c2 - a2 * s2)
+        C = (rw2 - a4 * a4 + rho * rho + dz * dz) / (2.0 * rho)
+        return rw2 - C * C, c2 * (C - rho) - s2 * dz
+
+    step = 1e-6 * length
+    S0sq, d0 = s2_dot_x(end)
+    kappa = (s2_dot_x(end + inward * step)[0] - S0sq) / step
+    if not kappa > 0.0 or d0 * d0 / kappa > 1e-3 * length:
+        return []
+    out = []
+    for k in range(SWEEP_SAMPLES):
+        t = math.tan(0.5 * math.pi * (k + 0.5) / SWEEP_SAMPLES)
+        delta = (d0 * d0 * t * t - S0sq) / kappa
+        if 0.0 < delta < 0.5 * length:
+            out.append(end + inward * delta)
+    return out
+
+
 def elbow_grid(dh: np.ndarray, T: list, lim: ElbowLimits, pattern: np.ndarray,
                include: Sequence[float] = ()) -> ElbowGrid | None:
     """Sample the self-motion of one flange pose T (nested lists); None if it has no arc.
 
-    ``include``: elbow heights added to the samples of every arc whose z4 range holds them, so
-    that whether they are feasible is decided at them, not between samples.
+    Each arc gets the pattern, samples uniform in the sweep of q3 next to a near-stretched end
+    (``_sweep_samples``), and ``include``: elbow heights added to every arc whose z4 range holds
+    them, so that whether they are feasible is decided at them, not between samples.
     """
-    arcs = elbow_arcs(dh, (T[0][3], T[1][3], T[2][3]), *lim.phi_range)
+    W = (T[0][3], T[1][3], T[2][3])
+    arcs = elbow_arcs(dh, W, *lim.phi_range)
     if not arcs:
         return None
     _, d1, r2, _, _, _, _ = elbow_geometry(dh)
+    if len(include):
+        c = np.clip((np.asarray(include, dtype=float) - d1) / r2, -1.0, 1.0)
+        at = np.concatenate([np.arccos(c), -np.arccos(c)])
     rows = []
     for p0, p1 in arcs:
-        row = p0 + (p1 - p0) * pattern
+        extra = _sweep_samples(dh, W, p0, 1.0, p1 - p0) + _sweep_samples(dh, W, p1, -1.0, p1 - p0)
         if len(include):
-            c = np.clip((np.asarray(include, dtype=float) - d1) / r2, -1.0, 1.0)
-            cand = p0 + (np.concatenate([np.arccos(c), -np.arccos(c)]) - p0) % (2.0 * np.pi)
-            extra = cand[cand <= p1]
-            row = np.sort(np.concatenate([row, extra, np.full(2 * len(c) - len(extra), p0)]))
-        rows.append(row)
-    phi = np.array(rows)
+            cand = p0 + (at - p0) % (2.0 * np.pi)
+            extra += cand[cand <= p1].tolist()
+        rows.append((p0 + (p1 - p0) * pattern, extra))
+    n = max(len(extra) for _, extra in rows)
+    phi = np.array([np.sort(np.concatenate([row, extra, np.full(n - len(extra), row[0])]))
+                    if n else row for row, extra in rows])
     A, G = phi.shape
     q = elbow_manifold(dh, np.asarray(T, dtype=float)[None], phi.reshape(1, -1), lim.wrist_roots)
     q = q.reshape(A, G, -1, 7)
@@ -779,45 +838,40 @@ def elbow_intervals(dh: np.ndarray, grid: ElbowGrid, lim: ElbowLimits,
     whole. An end is always on the feasible side of its root.
     """
     _, d1, r2, _, _, _, _ = elbow_geometry(dh)
-    M, phi = grid.margins, grid.phi
+    M = grid.margins
+    A, G, B, _ = M.shape
     ok = M >= 0.0
-    feas = ok.all(axis=-1)
-    whole = feas[:, :-1] & feas[:, 1:]
-    flip = ok[:, :-1] != ok[:, 1:]
-    blocked = (~ok[:, :-1] & ~ok[:, 1:]).any(axis=-1)
-    interesting = flip.any(axis=-1) & ~blocked
+    feas = ok.all(axis=-1)  # (A, G, B)
+    flip = ok[:, :-1] != ok[:, 1:]  # (A, G - 1, B, K)
+    interesting = flip.any(axis=-1) & ~(~(ok[:, :-1] | ok[:, 1:])).any(axis=-1)
+    whole = (feas[:, :-1] & feas[:, 1:]).transpose(0, 2, 1).reshape(A * B, G - 1)
+    edges = np.diff(whole.view(np.int8), axis=1, prepend=0, append=0)
+    rows, starts = np.nonzero(edges == 1)
+    _, stops = np.nonzero(edges == -1)
+    phi = grid.phi.tolist()
+    segs: dict[int, list] = {}
+    for r, i, j in zip(rows.tolist(), starts.tolist(), stops.tolist(), strict=True):
+        segs.setdefault(r, []).append((phi[r // B][i], phi[r // B][j]))  # cells i .. j - 1
+    for a, i, b in zip(*(x.tolist() for x in np.nonzero(interesting)), strict=True):
+        k1, kw = grid.branch_roots(b, lim)
+        segs.setdefault(a * B + b, []).extend(_split_cell(
+            dh, grid.T, lim, k1, kw, phi[a][i], phi[a][i + 1], M[a, i, b].tolist(),
+            M[a, i + 1, b].tolist(), np.flatnonzero(flip[a, i, b]).tolist(), xtol))
     out = []
-    A, _, B, _ = M.shape
-    for a in range(A):
-        ph = phi[a].tolist()
-        for b in range(B):
-            segs = []
-            w = whole[a, :, b]
-            if w.any():
-                edges = np.flatnonzero(np.diff(np.concatenate([[0], w.view(np.int8), [0]])))
-                segs += [(ph[i], ph[j]) for i, j in zip(edges[::2], edges[1::2], strict=True)]
-            elif feas[a, :, b].any():  # isolated feasible samples (a one-point arc)
-                segs += [(ph[i], ph[i]) for i in np.flatnonzero(feas[a, :, b])]
-            cells = np.flatnonzero(interesting[a, :, b])
-            if len(cells):
-                k1, kw = grid.branch_roots(b, lim)
-                for i in cells.tolist():
-                    segs += _split_cell(dh, grid.T, lim, k1, kw, ph[i], ph[i + 1],
-                                        M[a, i, b].tolist(), M[a, i + 1, b].tolist(),
-                                        np.flatnonzero(flip[a, i, b]).tolist(), xtol)
-            if not segs:
-                continue
-            segs.sort()
-            merged = [list(segs[0])]
-            for s0, s1 in segs[1:]:
-                if s0 <= merged[-1][1]:
-                    merged[-1][1] = max(merged[-1][1], s1)
-                else:
-                    merged.append([s0, s1])
-            br = int(grid.branch[a, b])
-            for s0, s1 in merged:
-                z0, z1 = d1 + r2 * math.cos(s0), d1 + r2 * math.cos(s1)
-                out.append((min(z0, z1), max(z0, z1), br))
+    for r, pieces in segs.items():
+        if not pieces:
+            continue
+        pieces.sort()
+        merged = [list(pieces[0])]
+        for s0, s1 in pieces[1:]:
+            if s0 <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], s1)
+            else:
+                merged.append([s0, s1])
+        br = int(grid.branch[r // B, r % B])
+        for s0, s1 in merged:
+            z0, z1 = d1 + r2 * math.cos(s0), d1 + r2 * math.cos(s1)
+            out.append((min(z0, z1), max(z0, z1), br))
     out.sort()
     return out
 
