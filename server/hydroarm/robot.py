@@ -80,6 +80,7 @@ class Robot:
         self.ik_family = family
         self.redundant = family == "elbow_height"
         self._default_elbow_limits = self._build_elbow_limits(None) if self.redundant else None
+        self._bounded_elbow_limits: dict = {}  # actuator_bounds (as bytes) -> ElbowLimits
 
     def __repr__(self) -> str:
         return f"Robot({self.id!r}, dof={self.dof}, convention={self.convention!r})"
@@ -309,9 +310,17 @@ class Robot:
         return float(min(z)), float(max(z))
 
     def _elbow_limits(self, actuator_bounds=None) -> iksolvers.ElbowLimits:
+        """The limits for ``actuator_bounds`` (None: the strokes), built once per bounds."""
         if actuator_bounds is None:
             return self._default_elbow_limits
-        return self._build_elbow_limits(actuator_bounds)
+        key = tuple(np.asarray(b, dtype=float).tobytes() for b in actuator_bounds)
+        lim = self._bounded_elbow_limits.get(key)
+        if lim is None:
+            lim = self._build_elbow_limits(actuator_bounds)
+            if len(self._bounded_elbow_limits) >= 8:
+                self._bounded_elbow_limits.pop(next(iter(self._bounded_elbow_limits)))
+            self._bounded_elbow_limits[key] = lim
+        return lim
 
     def _build_elbow_limits(self, actuator_bounds) -> iksolvers.ElbowLimits:
         """The limits along the self-motion as margins (``kinematics.ik.ElbowLimits``).
