@@ -63,7 +63,7 @@ class Robot:
         self._hi = np.where(self.continuous, np.inf, self.joint_limits[:, 1]) + LIMIT_SLACK
         self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
         self._continuous_list = [bool(c) for c in self.continuous]
-        self.stroke_slack = STROKE_SLACK
+        self._stroke_slack = STROKE_SLACK
         self._tool_is_translation = bool(np.allclose(model.tool[:3, :3], np.eye(3), atol=0))
         self._tool_translation = tuple(model.tool[:3, 3].tolist())
         family = model.ik_family

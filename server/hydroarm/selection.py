@@ -68,7 +68,7 @@ def _reference_branch(arm: Robot, q_ref: np.ndarray) -> int:
     if arm.redundant:
         q = q_ref.tolist()
         if all(lo <= v <= hi for v, lo, hi in zip(q, arm._lo_list, arm._hi_list, strict=True)) \
-                and all(w.strokes_ok(q[w.pitch_joint], q[w.yaw_joint], arm.stroke_slack)
+                and all(w.strokes_ok(q[w.pitch_joint], q[w.yaw_joint], arm._stroke_slack)
                         for w in arm._wrists):
             b = iksolvers.elbow_branch_of(arm.dh, q)
             if b is not None:
