@@ -317,8 +317,8 @@ class Robot:
         lim = self._bounded_elbow_limits.get(key)
         if lim is None:
             lim = self._build_elbow_limits(actuator_bounds)
-            if len(self._bounded_elbow_limits) >= 8:
-                self._bounded_elbow_limits.pop(next(iter(self._bounded_elbow_limits)))
+            if len(self._bounded_elbow_limits) >= 8:  # callers use one or two bounds
+                self._bounded_elbow_limits.clear()
             self._bounded_elbow_limits[key] = lim
         return lim
 

@@ -371,12 +371,6 @@ def elbow_geometry(dh: np.ndarray) -> tuple[float, ...]:
     return a1, d1, math.hypot(a2, d3), math.atan2(a2, d3), a4, float(dh[0, 3]), float(dh[1, 3])
 
 
-def elbow_of_phi(dh: np.ndarray, phi):
-    """Elbow height z4 at phi = theta2 + beta."""
-    _, d1, r2, *_ = elbow_geometry(dh)
-    return d1 + r2 * np.cos(phi)
-
-
 def _circle_hits(a1: float, d1: float, r2: float, cx: float, cz: float, a4: float) -> list:
     """phi of the points where the elbow circle meets the circle of radius a4 about (cx, cz)."""
     dx, dz = cx - a1, cz - d1
@@ -742,10 +736,6 @@ class ElbowGrid:
     q: np.ndarray  # (A, G, B, 7)
     margins: np.ndarray  # (A, G, B, K)
     branch: np.ndarray  # (A, B) IK branch ids
-
-    @property
-    def ok(self) -> np.ndarray:
-        return self.margins >= 0.0
 
     @property
     def feasible(self) -> np.ndarray:
