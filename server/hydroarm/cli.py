@@ -51,6 +51,15 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_urdf(args: argparse.Namespace) -> int:
+    """Write the URDF and its meshes; print the URDF's path."""
+    from . import load_robot
+    from .urdf import write_urdf
+
+    print(write_urdf(load_robot(args.robot), args.out, mesh_uri_prefix=args.mesh_uri_prefix))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hydroarm", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -70,6 +79,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--joints", type=float, nargs="+", help="solve the pose of these joints")
     p.add_argument("--elbow", type=float, default=None, help="hrm7 elbow height z4 (m)")
     p.set_defaults(func=_cmd_ik)
+
+    p = sub.add_parser("urdf", help="write <robot>.urdf and its STL meshes (ROS robot description)")
+    p.add_argument("--robot", default="hrm7", help="hrm7, hydm6 or a model file path")
+    p.add_argument("--out", default=".", help="output folder (default: the current one)")
+    p.add_argument("--mesh-uri-prefix", default="meshes/",
+                   help="how the URDF names the mesh folder, e.g. package://my_pkg/meshes/ "
+                        "(default meshes/, relative to the URDF)")
+    p.set_defaults(func=_cmd_urdf)
 
     try:
         from .app import add_commands
