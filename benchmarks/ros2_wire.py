@@ -6,12 +6,15 @@ actuators), in one process on one Zenoh session with a subscriber peer on loopba
 
 * ``ros2 build+cdr``: ``joint_state(...)`` and its CDR (rosbags);
 * ``ros2 put``: ``Ros2Publisher.put`` of a ready message (CDR + attachment + Zenoh put);
-* ``ros2 tick``: both JointStates built and put, what a tick would add;
+* ``ros2 tick``: both JointStates built and put, what a tick would add; ``ros2 tick BLOCK``
+  the same with congestion control BLOCK instead of rmw_zenoh's DROP;
 * the peer, same run: ``json tick``: both ``encode_setpoint`` + two plain Zenoh puts, what a
   tick costs today.
 
 Medians and p99 over ``--n`` repetitions (default 20000), interleaved in rounds so machine noise
-hits all alike. Run from the repository root: ``python benchmarks/ros2_wire.py [--n N]``.
+hits all alike, back to back (far faster than any tick rate): the samples a subscriber peer
+received show what congestion control DROP loses in such bursts.
+Run from the repository root: ``python benchmarks/ros2_wire.py [--n N]``.
 """
 
 from __future__ import annotations
@@ -43,15 +46,20 @@ def main() -> int:
     endpoint = f"tcp/127.0.0.1:{_port()}"
     session = zenoh.open(ros2.ros2_session_config(bus.session_config(listen=[endpoint])))
     peer = zenoh.open(bus.session_config(listen=[], connect=[endpoint]))
-    received = [0]
+    received = {"ros2": 0, "ros2 BLOCK": 0, "json": 0}
 
-    def count(_sample) -> None:
-        received[0] += 1
+    def count(sample) -> None:
+        key = str(sample.key_expr)
+        received["json" if key.startswith(bus.PREFIX) else
+                 "ros2 BLOCK" if key.startswith("0/block/") else "ros2"] += 1
 
     subs = [peer.declare_subscriber("**", count)]
     node = ros2.Ros2Node(session, 0, "hydroarm")
     pj = node.publisher(f"/hydroarm/{arm.id}/joint_setpoints", ros2.JOINT_STATE)
     pa = node.publisher(f"/hydroarm/{arm.id}/actuator_setpoints", ros2.JOINT_STATE)
+    block = zenoh.CongestionControl.BLOCK
+    bj = node.publisher("/block/joint_setpoints", ros2.JOINT_STATE, congestion_control=block)
+    ba = node.publisher("/block/actuator_setpoints", ros2.JOINT_STATE, congestion_control=block)
     kj = bus.publisher(session, bus.key(arm.id, "setpoint/joints"))
     ka = bus.publisher(session, bus.key(arm.id, "setpoint/actuators"))
     time.sleep(0.5)
@@ -71,6 +79,11 @@ def main() -> int:
         pj.put(ros2.joint_state(arm.joint_names, q, z7, stamp_ns=stamp), stamp_ns=stamp)
         pa.put(ros2.joint_state(arm.actuator_names, x, z7, stamp_ns=stamp), stamp_ns=stamp)
 
+    def ros2_tick_block() -> None:
+        stamp = time.time_ns()
+        bj.put(ros2.joint_state(arm.joint_names, q, z7, stamp_ns=stamp), stamp_ns=stamp)
+        ba.put(ros2.joint_state(arm.actuator_names, x, z7, stamp_ns=stamp), stamp_ns=stamp)
+
     seq = [0]
 
     def json_tick() -> None:
@@ -84,7 +97,7 @@ def main() -> int:
                                    velocity=z7, units=["m"] * len(x)))
 
     cases = {"ros2 build+cdr": ros2_build, "ros2 put": ros2_put, "ros2 tick": ros2_tick,
-             "json tick (peer)": json_tick}
+             "ros2 tick BLOCK": ros2_tick_block, "json tick (peer)": json_tick}
     times: dict[str, list[float]] = {k: [] for k in cases}
     rounds = 20
     per = max(1, args.n // rounds)
@@ -103,8 +116,12 @@ def main() -> int:
         out[name] = {"p50_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99))}
         print(f"  {name:18s} p50 {out[name]['p50_us']:7.1f} us   p99 {out[name]['p99_us']:7.1f} us")
     ratio = out["ros2 tick"]["p50_us"] / out["json tick (peer)"]["p50_us"]
-    print(f"  ros2 tick / json tick (p50): {ratio:.2f}; samples the peer received: {received[0]}")
-    print(json.dumps(out))
+    print(f"  ros2 tick / json tick (p50): {ratio:.2f}")
+    sent = {"ros2": 3 * per * rounds, "ros2 BLOCK": 2 * per * rounds, "json": 2 * per * rounds}
+    print("  samples the peer received: " + ", ".join(
+        f"{k} {received[k]} of {sent[k]}" for k in sent)
+        + "\n  (ros2: rmw_zenoh's congestion control, DROP; ros2 BLOCK and json: BLOCK)")
+    print(json.dumps({**out, "received": received, "sent": sent}))
     node.close()
     for s in subs:
         s.undeclare()
