@@ -1,4 +1,4 @@
-"""Command line: ``hydroarm serve | sim | plot | ik``."""
+"""Command line: ``hydroarm serve | sim | plot | ik | router | record | replay | foxglove``."""
 
 from __future__ import annotations
 
@@ -77,6 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
         pass
     else:
         add_commands(sub)
+
+    from .cli_tools import add_commands as add_tool_commands  # router, record, replay, foxglove
+
+    add_tool_commands(sub)
     return parser
 
 
