@@ -12,6 +12,7 @@ import logging
 import signal
 import sys
 import threading
+import time
 
 log = logging.getLogger("hydroarm")
 
@@ -82,7 +83,100 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- record ----------------------------------------------------------------------------------
+def cmd_record(args: argparse.Namespace) -> int:
+    """Record ``hydroarm/<robot>/**`` and the liveliness tokens to MCAP until Ctrl-C."""
+    from .record import SessionRecorder
+
+    _logging(args.log_level)
+    try:
+        rec = SessionRecorder(args.robot, _client_config(args), args.out).start()
+    except RuntimeError as exc:
+        log.error("%s", exc)
+        return 1
+    print(f"recording {args.robot} to {args.out}; Ctrl-C to stop", flush=True)
+    try:
+        _wait_for_signal()
+    finally:
+        counts = rec.stop()
+    print(json.dumps({"file": args.out, "messages": counts}, indent=1), flush=True)
+    return 0
+
+
+# -- replay ----------------------------------------------------------------------------------
+#: TODO(lease): replaying onto a real network must take the control lease first (and give it
+#: back), like every other command source. Until that is wired, --to-network is refused unless
+#: this flag says the operator knows the recording will move whatever controller listens.
+I_KNOW = "--i-know-this-moves-the-arm"
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Play a recording's setpoints back: into a private simulator, or (explicitly) a network."""
+    from .record import Replayer
+
+    _logging(args.log_level)
+    config = None
+    if args.to_network:
+        if not args.i_know:
+            print("refused: --to-network would send the recorded setpoints to whatever "
+                  "controller listens there. It will need the control lease (not wired yet); "
+                  f"until then add {I_KNOW} to do it anyway.", file=sys.stderr)
+            return 2
+        if not (args.zenoh_connect or args.zenoh_config):
+            print("--to-network needs --zenoh-connect or --zenoh-config", file=sys.stderr)
+            return 2
+        config = _client_config(args)
+    try:
+        replayer = Replayer(args.file, speed=args.speed, config=config, robot=args.robot)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    where = ("a private simulator on " + replayer.endpoint) if replayer.private else \
+        "the network (no simulator started)"
+    print(f"replaying {len(replayer.items)} messages of {replayer.arm.id} from {args.file} at "
+          f"{args.speed:g}x into {where}", flush=True)
+
+    def progress(t: float, duration: float, sent: int) -> None:
+        print(f"  {t:7.2f} / {duration:.2f} s  {sent} sent", flush=True)
+
+    try:
+        replayer.start()
+        sent = replayer.play(progress)
+        time.sleep(0.3)  # let the simulator settle on the last setpoint
+        summary = {"sent": sent, "setpoints": len(replayer.setpoints)}
+        if replayer.private and replayer.states and replayer.setpoints:
+            last_cmd = replayer.setpoints[-1]["position"]
+            q = replayer.states[-1]["joints"]["position"]
+            summary["sim_final_error_rad"] = max(abs(a - b) for a, b in zip(q, last_cmd,
+                                                                            strict=True))
+            summary["sim_mode"] = replayer.states[-1]["mode"]
+        print(json.dumps(summary), flush=True)
+    except RuntimeError as exc:
+        log.error("%s", exc)
+        return 1
+    finally:
+        replayer.stop()
+    return 0
+
+
 def add_commands(sub) -> None:
     p = sub.add_parser("router", help="a Zenoh router (TLS and access control from its config)")
     _zenoh_options(p, listen=True)
     p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("record", help="record a robot's Zenoh traffic to an MCAP file")
+    p.add_argument("--robot", default="hrm7", help="hrm7, hydm6, or a model file path")
+    p.add_argument("--out", required=True, metavar="FILE.mcap")
+    _zenoh_options(p)
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("replay", help="play a recording back into a private simulator")
+    p.add_argument("file", metavar="FILE.mcap")
+    p.add_argument("--speed", type=float, default=1.0, help="1 = recorded pace, 2 = twice ...")
+    p.add_argument("--robot", default=None, help="default: the robot named in the recording")
+    p.add_argument("--to-network", action="store_true",
+                   help="publish to --zenoh-connect/--zenoh-config instead of a private "
+                        f"simulator (refused without {I_KNOW}; will need the control lease)")
+    p.add_argument(I_KNOW, dest="i_know", action="store_true", help=argparse.SUPPRESS)
+    _zenoh_options(p)
+    p.set_defaults(func=cmd_replay)
