@@ -159,6 +159,27 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+# -- foxglove --------------------------------------------------------------------------------
+def cmd_foxglove(args: argparse.Namespace) -> int:
+    """A Foxglove WebSocket server showing the robot's Zenoh traffic and frames, until Ctrl-C."""
+    from .foxglove import FoxgloveBridge
+
+    _logging(args.log_level)
+    try:
+        bridge = FoxgloveBridge(args.robot, _client_config(args), host=args.host,
+                                port=args.port).start()
+    except RuntimeError as exc:
+        log.error("%s", exc)
+        return 1
+    print(f"Foxglove: open ws://{args.host}:{bridge.port} in Foxglove "
+          "(Open connection > Foxglove WebSocket); Ctrl-C to stop", flush=True)
+    try:
+        _wait_for_signal()
+    finally:
+        bridge.stop()
+    return 0
+
+
 def add_commands(sub) -> None:
     p = sub.add_parser("router", help="a Zenoh router (TLS and access control from its config)")
     _zenoh_options(p, listen=True)
@@ -180,3 +201,10 @@ def add_commands(sub) -> None:
     p.add_argument(I_KNOW, dest="i_know", action="store_true", help=argparse.SUPPRESS)
     _zenoh_options(p)
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("foxglove", help="live view: a Foxglove WebSocket server")
+    p.add_argument("--robot", default="hrm7", help="hrm7, hydm6, or a model file path")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765)")
+    _zenoh_options(p)
+    p.set_defaults(func=cmd_foxglove)

@@ -53,7 +53,7 @@ LIVELINESS_SCHEMA = {
 }
 
 
-def _shipped_schemas() -> dict[str, bytes]:
+def shipped_schemas() -> dict[str, bytes]:
     """Every ``hydroarm/schemas/<name>.schema.json``, by name."""
     folder = resources.files("hydroarm").joinpath("schemas")
     return {p.name.removesuffix(".schema.json"): p.read_bytes() for p in folder.iterdir()
@@ -104,7 +104,7 @@ class SessionRecorder:
                               compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library="hydroarm record")
         self._write_model()
-        self._schemas = _shipped_schemas()
+        self._schemas = shipped_schemas()
         self._schema_ids: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: Counter = Counter()
