@@ -1,4 +1,4 @@
-"""Command line: ``hydroarm serve | sim | plot | ik``."""
+"""Command line: ``hydroarm serve | sim | plot | ik | router | record | replay | foxglove``."""
 
 from __future__ import annotations
 
@@ -89,8 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_urdf)
 
     from .app import add_commands
+    from .cli_tools import add_commands as add_tool_commands  # router, record, replay, foxglove
 
     add_commands(sub)
+    add_tool_commands(sub)
     return parser
 
 
