@@ -16,11 +16,15 @@ $(VENV)/.installed: pyproject.toml
 run: $(VENV)/.installed
 	$(VENV)/bin/hydroarm serve
 
-# The browser tests drive Debian's chromium (playwright's own browser download is not used).
+# What the tests need from Debian: chromium for the browser tests (playwright's own browser
+# download is not used), openssl for the TLS deployment tests' certificates, docker-compose to
+# validate docker/compose.yaml (no Docker engine is needed for `config`).
+SYSTEM_TOOLS := chromium openssl docker-compose
 system-deps:
-	@command -v chromium >/dev/null 2>&1 || { \
-	  echo "installing Debian's chromium for the browser tests"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; }
+	@missing=""; for t in $(SYSTEM_TOOLS); do command -v $$t >/dev/null 2>&1 || missing="$$missing $$t"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian's$$missing for the tests"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi
 
 test: $(VENV)/.installed system-deps
 	$(PY) -m ruff check .

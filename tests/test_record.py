@@ -19,7 +19,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from conftest import free_port
+from conftest import TOKEN, free_port
 from hydroarm import bus, load_robot
 from hydroarm.record import Replayer, read_recording, start_recorder_process
 
@@ -34,7 +34,8 @@ def key(name: str) -> str:
 def spawn(log: Path, *args: str) -> subprocess.Popen:
     out = open(log, "w")  # noqa: SIM115 (the child keeps it)
     return subprocess.Popen([EXE, *args], stdout=out, stderr=subprocess.STDOUT,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            env={**os.environ, "PYTHONUNBUFFERED": "1",
+                                 "HYDROARM_TOKEN": TOKEN})
 
 
 def wait_for(cond, timeout: float, what: str) -> None:
@@ -64,11 +65,13 @@ class Witness:
         self.session = zenoh.open(bus.session_config(listen=[], connect=connect))
         self.lock = threading.Lock()
         self.samples: list[tuple[str, dict]] = []
+        self.frozen = False
 
         def on_sample(s):
             msg = json.loads(s.payload.to_bytes())
             with self.lock:
-                self.samples.append((str(s.key_expr), msg))
+                if not self.frozen:
+                    self.samples.append((str(s.key_expr), msg))
 
         self.sub = self.session.declare_subscriber(key("**"), on_sample)
 
@@ -118,16 +121,16 @@ def session_recording(tmp_path_factory):
         with witness.lock:
             witness.samples.clear()  # from here on the recorder must have all of it
         time.sleep(0.5)  # at rest
-        moved = False
-        try:
-            q = np.array(httpx.get(f"http://127.0.0.1:{http}/api/robot", timeout=5)
-                         .json()["home"])
-            q[0] += 0.15
-            r = httpx.post(f"http://127.0.0.1:{http}/api/target", json={"joints": q.tolist()},
-                           timeout=5)
-            moved = r.status_code == 200  # later versions need a lease: then only rest
-        except (httpx.HTTPError, KeyError, ValueError):
-            pass
+        auth = {"Authorization": f"Bearer {TOKEN}"}
+        base = f"http://127.0.0.1:{http}"
+        lease = httpx.post(f"{base}/api/control", headers=auth, json={"holder": "recording"},
+                           timeout=5).json()["lease"]
+        q = np.array(httpx.get(f"{base}/api/robot", headers=auth, timeout=5).json()["home"])
+        q[0] += 0.15
+        r = httpx.post(f"{base}/api/target", json={"joints": q.tolist()}, timeout=5,
+                       headers={**auth, "X-Hydroarm-Lease": lease})
+        moved = r.status_code == 200
+        assert moved, r.text
         if moved:
             aimed = r.json()["joints"]
 
@@ -145,6 +148,8 @@ def session_recording(tmp_path_factory):
         time.sleep(1.3)  # a latched e-stop is repeated once a second
         assert stop(rec) == 0, (tmp / "session.log").read_text()
         time.sleep(0.2)
+        with witness.lock:
+            witness.frozen = True  # what it saw while the recorder listened, and a little more
         yield {"file": out, "witness": witness, "moved": moved, "tmp": tmp,
                "recorder_log": (tmp / "session.log").read_text()}
     finally:
@@ -275,6 +280,8 @@ def test_a_killed_recorder_leaves_a_readable_file(tmp_path):
         witness = Witness([endpoint])
         wait_for(lambda: witness.on("state"), 20, "serve")
         rec = start_recorder(tmp_path, endpoint, out)
+        with witness.lock:
+            witness.samples.clear()  # from here on the recorder must have all of it
         time.sleep(2.0)
         rec.kill()  # SIGKILL: no chance to write the summary
         rec.wait()
