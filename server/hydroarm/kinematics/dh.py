@@ -82,8 +82,16 @@ def joint_axes(dh: np.ndarray, convention: str, q: np.ndarray) -> tuple[np.ndarr
 
 
 def jacobian(dh: np.ndarray, convention: str, tool: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Geometric Jacobian at the tool point, base frame: rows (v, omega), shape (..., 6, dof)."""
-    axes, points = joint_axes(dh, convention, q)
-    p_tool = fk(dh, convention, tool, q)[..., :3, 3]
-    lin = np.cross(axes, p_tool[..., None, :] - points)
-    return np.concatenate([np.swapaxes(lin, -1, -2), np.swapaxes(axes, -1, -2)], axis=-2)
+    """Geometric Jacobian at the tool point, base frame: rows (v, omega), shape (..., 6, dof).
+
+    One pass over the frames (the rate-control tick computes two of these every tick).
+    """
+    F = frames(dh, convention, q)
+    sel = F[..., :-1, :, :] if convention == STANDARD else F[..., 1:, :, :]
+    axes, points = sel[..., :3, 2], sel[..., :3, 3]
+    p_tool = F[..., -1, :3, :] @ tool[:, 3]
+    r = p_tool[..., None, :] - points
+    a0, a1, a2 = axes[..., 0], axes[..., 1], axes[..., 2]
+    r0, r1, r2 = r[..., 0], r[..., 1], r[..., 2]
+    return np.stack([a1 * r2 - a2 * r1, a2 * r0 - a0 * r2, a0 * r1 - a1 * r0, a0, a1, a2],
+                    axis=-2)

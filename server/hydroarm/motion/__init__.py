@@ -2,7 +2,8 @@
 
 * ``generator``: jerk-limited tracking of a joint target in actuator space.
 * ``elbow``: the redundant arm's elbow along the self-motion manifold, tool held.
-* ``tracker``: the two as one explicit state machine, what the stream steps every tick.
+* ``servo``: rate control, the tool (or the joints) following a commanded velocity.
+* ``tracker``: the three as one explicit state machine, what the stream steps every tick.
 """
 
 from .elbow import ElbowMove
@@ -16,7 +17,9 @@ from .generator import (
     Setpoint,
     actuator_bounds,
 )
+from .servo import RATE, RateCommand, ServoMove, ServoSettings
 from .tracker import Tracker
 
-__all__ = ["ESTOP", "HOLD", "TRACK", "VELOCITY_HEADROOM", "ElbowMove", "Margins",
-           "MotionGenerator", "Setpoint", "Tracker", "actuator_bounds"]
+__all__ = ["ESTOP", "HOLD", "RATE", "TRACK", "VELOCITY_HEADROOM", "ElbowMove", "Margins",
+           "MotionGenerator", "RateCommand", "ServoMove", "ServoSettings", "Setpoint", "Tracker",
+           "actuator_bounds"]

@@ -196,6 +196,21 @@ class MotionGenerator:
         self._update_limits()
         return self._v_plain, self._a_plain, self._j_plain
 
+    # -- read-only views for modes that drive ``follow`` (the servo) ----------------------
+    def limits_last(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The limits ``limits_here`` would give, as computed by the last tick (``follow`` and
+        ``step`` refresh them): no recomputation."""
+        return self._v_plain, self._a_plain, self._j_plain
+
+    def actuator_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the actuator position, velocity and acceleration now."""
+        return self._x.copy(), self._xd.copy(), self._xdd.copy()
+
+    @property
+    def actuator_jacobian_here(self) -> np.ndarray:
+        """d(actuators)/dq at the last commanded joints (do not modify)."""
+        return self._J
+
     # -- the tick --------------------------------------------------------------------------
     def step(self) -> Setpoint:
         """Advance one tick and return the setpoint."""
@@ -319,7 +334,7 @@ class MotionGenerator:
         """One ruckig update; if it fails, once more without braking caps or synchronisation."""
         try:
             return self._otg.update(self._inp, self._out)
-        except RuckigError:
+        except (RuckigError, ValueError):  # ValueError: a result code the binding's enum lacks
             pass
         # ruckig's time synchronisation between axes fails on rare inputs ("error in step 2");
         # each axis on its own time-optimal profile always has a solution.
@@ -328,7 +343,7 @@ class MotionGenerator:
         self._inp.synchronization = Synchronization.No
         try:
             return self._otg.update(self._inp, self._out)
-        except RuckigError:
+        except (RuckigError, ValueError):
             return Result.Error
         finally:
             self._inp.synchronization = Synchronization.Time

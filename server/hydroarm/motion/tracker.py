@@ -1,13 +1,18 @@
-"""What the stream follows, one tick at a time: a joint target, or the elbow along the
-self-motion manifold with the tool held. Pure: no I/O, no threads, no clock.
+"""What the stream follows, one tick at a time: a joint target, the elbow along the
+self-motion manifold with the tool held, or a rate command. Pure: no I/O, no threads, no clock.
 
-Two explicit modes of motion, never switched silently:
+Three explicit modes of motion, never switched silently:
 
 * ``track(q)``: jerk-limited, time-optimal motion to joints q in actuator space
   (``MotionGenerator``);
 * ``elbow(T, z4)``: the redundant arm's elbow to height z4 with the tool held at pose T exactly
   (``ElbowMove``); a new ``elbow`` call while one runs for the same pose continues from where
-  the profile is (a dragged slider), it does not restart or leave the manifold.
+  the profile is (a dragged slider), it does not restart or leave the manifold;
+* ``rate(cmd)``: the tool (or the joints) follows a commanded velocity (``ServoMove``), with a
+  dead-man: it brakes to rest along its path when commands stop coming.
+
+Every mode drives the one ``MotionGenerator`` (``follow`` for the elbow and rate paths), so any
+hand-over between modes is continuous in position, velocity and acceleration.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 from ..robot import Robot
 from .elbow import ElbowMove
 from .generator import ESTOP, HOLD, Margins, MotionGenerator, Setpoint
+from .servo import RATE, RateCommand, ServoMove, ServoSettings
 
 log = logging.getLogger("hydroarm.motion")
 
@@ -38,10 +44,15 @@ class Tracker:
         self.stopped_reason: str | None = None  # why the last elbow move ended early, if it did
         self.version = 0  # counts commands: a reader can tell which target is newer
         self._quiet = False  # at rest and nothing commanded since: the next tick is the same
+        self.rate_move: ServoMove | None = None
+        self.servo_settings = ServoSettings()
+        self.rate_ended: str | None = None  # why the last rate session ended (once, for events)
 
     # -- reading ----------------------------------------------------------------------------
     @property
     def mode(self) -> str:
+        if self.rate_move is not None and self.gen.mode != ESTOP:
+            return RATE
         return self.gen.mode
 
     @property
@@ -52,20 +63,22 @@ class Tracker:
     @property
     def target(self) -> np.ndarray:
         """Where the arm is going: the joint target, the elbow move's end, or (holding) here."""
-        if self.elbow_move is None and self.gen.mode == HOLD:
+        if (self.elbow_move is None and self.gen.mode == HOLD) or self.rate_move is not None:
             return self.gen.joints
         return self._target
 
     @property
     def at_rest(self) -> bool:
         """Arrived and still: nothing left to do."""
-        return self.elbow_move is None and self.last is not None and self.last.at_target
+        return (self.elbow_move is None and self.rate_move is None and self.last is not None
+                and self.last.at_target)
 
     # -- commands ---------------------------------------------------------------------------
     def track(self, q: np.ndarray) -> np.ndarray:
         """Move to joints q (clamped into the generator's margins); returns the joints aimed at."""
         self._touched()
         self.elbow_move = None
+        self._end_rate("a joint target took over")
         self._target = self.gen.set_target(q)
         return self._target
 
@@ -92,6 +105,9 @@ class Tracker:
         """A jerk-limited stop where the arm is; an elbow path brakes on its manifold, so the
         tool stays where it is held."""
         self._touched()
+        if self.rate_move is not None and self.gen.mode != ESTOP:
+            self.rate_move.stop("hold")  # braking along its path: the tool keeps its line
+            return
         if self.elbow_move is not None and self.gen.mode != ESTOP:
             self.elbow_move.stop()
             self._target = self.gen.joints.copy()
@@ -102,6 +118,7 @@ class Tracker:
         """Freeze at once (latched until ``release``)."""
         self._touched()
         self.elbow_move = None
+        self._end_rate("e-stop")
         self.gen.estop()
         self._target = self.gen.joints.copy()
 
@@ -115,6 +132,7 @@ class Tracker:
         """Start again at rest from configuration q (the controller's measured state)."""
         self._touched()
         self.elbow_move = None
+        self._end_rate("reset")
         self.gen.reset(q)
         self._target = self.gen.joints.copy()
 
@@ -131,6 +149,8 @@ class Tracker:
         """
         if self._quiet:
             return self.last
+        if self.rate_move is not None and self.gen.mode != ESTOP:
+            return self._rate_step(self.rate_move)
         move = self.elbow_move
         if move is None or self.gen.mode == ESTOP:
             sp = self.gen.step()
@@ -151,4 +171,50 @@ class Tracker:
                     sp = self.gen.step()
         self.last = sp
         self._quiet = sp.at_target and self.elbow_move is None and not sp.clamped
+        return sp
+
+    # -- rate control (boom-tip servo) -----------------------------------------------------
+    def rate(self, cmd: RateCommand) -> bool:
+        """Follow the rate command ``cmd`` (it lives ``servo_settings.timeout_s``: send it again
+        to keep moving). Starts from whatever the arm is doing (a target, an elbow move, rest)
+        without a jump. False while the e-stop is latched."""
+        if self.gen.mode == ESTOP:
+            return False
+        self._touched()
+        move = self.rate_move
+        if move is None or move.done:
+            self.elbow_move = None
+            self.rate_move = ServoMove(self.gen, cmd, self.servo_settings)
+            self.rate_ended = None
+        else:
+            move.command(cmd)
+        return True
+
+    def rate_stop(self, reason: str) -> None:
+        """End the rate session: brake to rest along the path (jerk-limited)."""
+        if self.rate_move is not None:
+            self._touched()
+            self.rate_move.stop(reason)
+
+    def _end_rate(self, reason: str) -> None:
+        if self.rate_move is not None:
+            self.rate_move = None
+            self.rate_ended = reason
+
+    def _rate_step(self, move: ServoMove) -> Setpoint:
+        try:
+            sp = self.gen.follow(move.step())
+        except ValueError as exc:
+            # No solution along the path (should not happen: the servo stops short of the
+            # limits): stop in actuator space, jerk-limited, from the consistent state.
+            log.warning("rate motion stopped: %s", exc)
+            self._end_rate(f"stopped: {exc}")
+            self.gen.hold()
+            sp = self.gen.step()
+        else:
+            if move.done:
+                self._end_rate(move.reason or "stopped")
+                self.gen.reset(move.q)  # at rest where the path ended (residual ~1e-12)
+        self.last = sp
+        self._quiet = False
         return sp
