@@ -65,6 +65,13 @@ DEG = math.pi / 180.0
 PROBE_STEP = 1e-4
 #: The look-ahead points, as fractions of the braking distance from the commanded speed.
 AHEAD = (0.4, 0.8, 1.2)
+#: The look-ahead is refreshed this often: the probe, and one of the points (so each point
+#: every len(AHEAD) periods; all of them every tick at slower stream rates); all at once when
+#: the command turns. The maps here (the Jacobian, its inverse) every LOCAL_PERIOD_S.
+PLAN_PERIOD_S = 0.004
+LOCAL_PERIOD_S = 0.002
+#: Look-ahead aimed within this (cosine) of the command's direction still counts.
+SAME_DIRECTION = 0.98
 #: The share of the acceleration limits the path's curvature may use at constant speed (the
 #: rest, ``ServoSettings.accel_share``, is for speeding up and braking along the path).
 CURVATURE_SHARE = 0.3
@@ -160,12 +167,15 @@ def _orthonormal(R: np.ndarray) -> np.ndarray:
                             z2 / np.linalg.norm(z2)])
 
 
-def _along(L: np.ndarray, d: np.ndarray, rows) -> tuple[float, float, float]:
+def _along(L: np.ndarray, d: np.ndarray, rows: np.ndarray) -> tuple[float, float, float]:
     """Speed, acceleration and jerk allowed along the unit rate direction d by the limit
-    rows (v, a, j) of the map L (rows x rates)."""
+    rows (3, r) (speed, acceleration, jerk) of the map L (r x rates)."""
     need = np.abs(L @ d)
-    with np.errstate(divide="ignore"):
-        return tuple(float(np.min(np.where(need > 1e-12, lim / need, np.inf))) for lim in rows)
+    ok = need > 1e-12
+    if not ok.any():
+        return math.inf, math.inf, math.inf
+    m = (rows[:, ok] / need[ok]).min(axis=1)
+    return float(m[0]), float(m[1]), float(m[2])
 
 
 def _nu(cond: float) -> float:
@@ -217,12 +227,18 @@ class ServoMove:
         self.q = gen.joints.copy()
         self.T = arm.fk(self.q)
         self.z4 = float(arm.elbow(self.q)) if arm.redundant else None
-        margin = np.array([s.rotary_margin * abs(self._ratio(i)) if k == "rotary"
-                           else s.stroke_margin for i, k in enumerate(arm.actuator_kinds)])
+        J_home = arm.actuator_jacobian(arm.home)
+        margin = np.array([s.rotary_margin * abs(float(J_home[i, arm.actuator_joints[i]]))
+                           if k == "rotary" else s.stroke_margin
+                           for i, k in enumerate(arm.actuator_kinds)])
         self.lo, self.hi = gen.lo + margin, gen.hi - margin
         self._vj = 0.97 * arm.max_velocity  # the joint rows of the limits
-        self._aj = arm.max_acceleration
-        self._jj = arm.max_jerk
+        # what is refreshed how often (ticks): at 1 kHz one of them a tick, all every tick at
+        # 250 Hz and below
+        self._every = {"local": max(1, round(LOCAL_PERIOD_S / self.dt)),
+                       "probe": max(1, round(PLAN_PERIOD_S / self.dt)),
+                       "point": max(1, round(PLAN_PERIOD_S / self.dt)),
+                       "all_points": self.dt >= PLAN_PERIOD_S}
         self.done = False
         self.stopping = False
         self.reason: str | None = None  # why it is stopping / stopped
@@ -233,13 +249,12 @@ class ServoMove:
         self.limited_by: str | None = None
         self.cond = math.nan
         self._key: tuple | None = None
-        self._cmd = cmd
         self._null_prev: np.ndarray | None = None
         self._odometer = 0.0  # path length travelled (rate units), for the look-ahead
         self._brake_length = 0.0  # how far the last stop check's brake went
         self._dir: np.ndarray | None = None  # the command's direction (unit) this tick
-        self._x_curv: np.ndarray | None = None  # d2(actuators)/ds2 along it
         self._loc: _Local | None = None
+        self._probe: dict | None = None
         self.command(cmd)
 
     # -- commands -------------------------------------------------------------------------
@@ -292,45 +307,55 @@ class ServoMove:
             if self.stopping:
                 self.done = True
             return self.q  # at rest, nothing asked: nothing to compute
-        loc = self._local()
+        every = self._every
+        if self._loc is None or self.ticks % every["local"] == 0 or self._key[2] == FLOAT_ELBOW:
+            # (the floating elbow's least-motion step needs this tick's pseudo-inverse: a
+            # stale one changes the self-motion's share from tick to tick, a jerk)
+            self._loc = self._local()
+        loc = self._loc
+        self.cond = loc.cond
         v, a, j = self.gen.limits_last()
         L = np.vstack([loc.M, loc.G])
-        rows = (np.concatenate([s.speed_share * v, self._vj]),
-                s.accel_share * np.concatenate([a, self._aj]),
-                s.jerk_share * np.concatenate([j, self._jj]))
+        rows = np.array([np.concatenate([s.speed_share * v, self._vj]),
+                         s.accel_share * np.concatenate([a, self.arm.max_acceleration]),
+                         s.jerk_share * np.concatenate([j, self.arm.max_jerk])])
         # the command scaled as a whole: the speed the limits allow here and ahead
-        sigma, limited, slope = 1.0, None, None
+        sigma, limited, walls = 1.0, None, None
         norm = float(np.linalg.norm(xi))
         if norm > 0.0:
-            d = xi / norm
+            d = self._dir = xi / norm
             v_here, a_here, j_here = _along(L, d, rows)
-            sigma_s, slope, v_curv = self._look_ahead(loc, d, v_here, a_here, j_here, rows)
-            if min(v_here, v_curv) < norm:
-                sigma = min(v_here, v_curv) / norm
-                limited = "speed" if v_here <= v_curv else "curvature"
-            if sigma_s < sigma:
-                sigma, limited = sigma_s, "singularity"
-            # approach a wall ahead no faster than braking on half the capacity allows
-            wall, why, _, a_min, j_min = self._walls(d, _nu(loc.cond))
+            self._plan(loc, d, v_here, a_here, j_here, rows)
+            probe = self._probe
+            v_allowed, why = v_here, "speed"
+            if probe["v_curv"] < v_allowed:
+                v_allowed, why = probe["v_curv"], "curvature"
+            if v_allowed < norm:
+                sigma, limited = v_allowed / norm, why
+            th = self._thresholds()
+            approaching = probe["slope"] < 0.0
+            if th is not None and approaching and loc.cond > th.slow:  # MoveIt Servo's rule
+                sigma_s = float(np.clip((th.stop - loc.cond) / (th.stop - th.slow), 0.0, 1.0))
+                if sigma_s < sigma:
+                    sigma, limited = sigma_s, "singularity"
+            # approach a wall ahead no faster than braking on half the capacity allows; the
+            # capacity falls like 1/gain toward a singularity: brake on what is left there
+            walls = self._walls(d, _nu(loc.cond))
+            wall, why, _, a_min, j_min = walls
             if math.isfinite(wall):
-                shrink = 1.0
-                if why == "singularity" or (slope is not None and slope[1] < 0.0):
-                    # the capacity falls like 1/gain toward a singularity: brake on what is
-                    # left at its threshold
-                    th = self.settings.thresholds(self.arm.id, self._watched())
-                    shrink = min(1.0, loc.cond / th.stop)
+                shrink = min(1.0, loc.cond / th.stop) if th is not None and (
+                    approaching or why == "singularity") else 1.0
                 cap = _brake_speed(wall, WALL_SHARE * shrink * min(a_here, a_min),
                                    WALL_SHARE * shrink * min(j_here, j_min))
                 if cap < sigma * norm:
                     sigma, limited = cap / norm, why
         else:
-            self.cond = loc.cond
-            self._dir = self._x_curv = None
+            self._dir = None
         target = sigma * xi
         A, Jk = self._rate_limits(L, target, rows)
         new = self._profile(target, A, Jk)
         if target.any():
-            why = self._unsafe(new, A, Jk, loc, slope)
+            why = self._unsafe(new, A, Jk, loc, walls)
             if why is not None:
                 new = self._profile(np.zeros(self.m), A, Jk)
                 limited, sigma = why, 0.0
@@ -344,40 +369,10 @@ class ServoMove:
             self.done = True
         return q_next
 
-    # -- internals --------------------------------------------------------------------------
-    def _rate_limits(self, L: np.ndarray, target: np.ndarray, rows):
-        """Per-rate acceleration and jerk limits from the actuator and joint budgets.
-
-        Moving along one direction d (the state and the target collinear: a steady command,
-        speeding up, braking) the rates change along d only, and the exact budget along it
-        applies: |L_r d| rho <= a_r. Otherwise (the command turned) each rate gets a share
-        so that any combination stays inside: sum_k |L_rk| A_k <= a_r."""
-        u, ud = self._u, self._ud
-        ref = target if target.any() else u
-        n = float(np.linalg.norm(ref))
-        if n > 0.0:
-            d = ref / n
-            tol = 1e-9 * (1.0 + float(np.abs(u).max()) + float(np.abs(ud).max()))
-            if (np.abs(u - (u @ d) * d).max() <= tol and np.abs(ud - (ud @ d) * d).max() <= tol
-                    and (not target.any() or np.abs(target - (target @ d) * d).max() <= tol)):
-                _, alpha, beta = _along(L, d, rows)
-                w = np.abs(d) + 1e-9
-                return (np.maximum(alpha * w, np.abs(ud) * (1.0 + 1e-9) + 1e-12),
-                        beta * w)
-        w = np.abs(target) + np.abs(u) + 0.1 * np.abs(ud)
-        w = w / max(float(w.max()), 1e-300) + 1e-9
-        spend = np.abs(L) @ w
-        alpha = float(np.min(rows[1] / spend))
-        beta = float(np.min(rows[2] / spend))
-        return np.maximum(alpha * w, np.abs(ud) * (1.0 + 1e-9) + 1e-12), beta * w
-
+    # -- the rates and their limits ---------------------------------------------------------
     @property
     def m(self) -> int:
         return len(self._u)
-
-    def _ratio(self, row: int) -> float:
-        J = self.arm.actuator_jacobian(self.arm.home)
-        return float(J[row, self.arm.actuator_joints[row]])
 
     def _key_of(self, cmd: RateCommand) -> tuple:
         if cmd.kind == JOINTS:
@@ -405,6 +400,39 @@ class ServoMove:
             xi = np.append(xi, float(cmd.elbow_rate) if cmd.elbow == HOLD_ELBOW else 0.0)
         return xi
 
+    def _thresholds(self) -> Singularity | None:
+        if self._key[0] == JOINTS:
+            return None
+        return self.settings.thresholds(self.arm.id,
+                                        "J+z4" if self._key[2] == HOLD_ELBOW else "J")
+
+    def _rate_limits(self, L: np.ndarray, target: np.ndarray, rows: np.ndarray):
+        """Per-rate acceleration and jerk limits from the actuator and joint budgets.
+
+        Moving along one direction d (the state and the target collinear: a steady command,
+        speeding up, braking) the rates change along d only, and the exact budget along it
+        applies: |L_r d| rho <= a_r. Otherwise (the command turned) each rate gets a share
+        so that any combination stays inside: sum_k |L_rk| A_k <= a_r."""
+        u, ud = self._u, self._ud
+        ref = target if target.any() else u
+        n = float(np.linalg.norm(ref))
+        if n > 0.0:
+            d = ref / n
+            tol = 1e-9 * (1.0 + float(np.abs(u).max()) + float(np.abs(ud).max()))
+            if (np.abs(u - (u @ d) * d).max() <= tol and np.abs(ud - (ud @ d) * d).max() <= tol
+                    and (not target.any() or np.abs(target - (target @ d) * d).max() <= tol)):
+                _, alpha, beta = _along(L, d, rows)
+                w = np.abs(d) + 1e-9
+                return (np.maximum(alpha * w, np.abs(ud) * (1.0 + 1e-9) + 1e-12),
+                        beta * w)
+        w = np.abs(target) + np.abs(u) + 0.1 * np.abs(ud)
+        w = w / max(float(w.max()), 1e-300) + 1e-9
+        spend = np.abs(L) @ w
+        alpha = float(np.min(rows[1] / spend))
+        beta = float(np.min(rows[2] / spend))
+        return np.maximum(alpha * w, np.abs(ud) * (1.0 + 1e-9) + 1e-12), beta * w
+
+    # -- the maps from rates to joints --------------------------------------------------------
     def _setup(self, key: tuple) -> None:
         """(Re)start the rate state in ``key``'s coordinates from the generator's motion now:
         entering rate control, or changing frame or kind mid-motion, is continuous."""
@@ -421,7 +449,9 @@ class ServoMove:
             inp.max_velocity = [1e9] * m
             inp.target_acceleration = [0.0] * m
         self._brake.target_velocity = [0.0] * m
-        self._ahead = [None] * len(AHEAD)
+        self._ahead: list[dict | None] = [None] * len(AHEAD)
+        self._probe = None
+        self._loc = None
         _, xd, xdd = self.gen.actuator_state()
         Ja = self.gen.actuator_jacobian_here
         qd, qdd = np.linalg.solve(Ja, xd), np.linalg.solve(Ja, xdd)
@@ -435,7 +465,7 @@ class ServoMove:
                 rows.append(elbow_gradient(self.arm, self.q)[None])
             else:
                 self._null_prev = None
-                rows.append(self._maps(self.q, J, self.T)[4][None])
+                rows.append(self._maps(self.q, J, self.T)[3][None])
         A = np.vstack(rows)
         u, ud = A @ qd, A @ qdd
         if key[1] == TOOL:
@@ -451,14 +481,7 @@ class ServoMove:
         self-motion direction keeps its sign from tick to tick)."""
         arm = self.arm
         pinv = null = None
-        if not arm.redundant:
-            G = np.linalg.inv(J)
-            sv = np.linalg.svd(J, compute_uv=False)
-        elif self._key[2] == HOLD_ELBOW:
-            Jz = np.vstack([J, elbow_gradient(arm, q)[None]])
-            G = np.linalg.inv(Jz)
-            sv = np.linalg.svd(Jz, compute_uv=False)
-        else:
+        if arm.redundant and self._key[2] == FLOAT_ELBOW:
             U, sv, Vt = np.linalg.svd(J)
             pinv = (Vt[:6].T / sv) @ U.T
             ref = self._null_prev if self._null_prev is not None else elbow_gradient(arm, q)
@@ -466,110 +489,131 @@ class ServoMove:
             if track:
                 self._null_prev = null
             G = np.column_stack([pinv, null])
+        else:
+            Jw = np.vstack([J, elbow_gradient(arm, q)[None]]) if arm.redundant else J
+            U, sv, Vt = np.linalg.svd(Jw)
+            G = (Vt.T / sv) @ U.T if sv[-1] > 0 else np.full((arm.dof, arm.dof), np.inf)
         if self._key[1] == TOOL:
             R = T[:3, :3]
             G = G.copy()
             G[:, 0:3] = G[:, 0:3] @ R
             G[:, 3:6] = G[:, 3:6] @ R
         cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-        return G, cond, pinv, null, null
+        return G, cond, pinv, null
+
+    def _along_at(self, q: np.ndarray, J: np.ndarray, T: np.ndarray, d: np.ndarray):
+        """(G d, cond) at q with Jacobian J and pose T: the joint rates of the rate direction
+        d there, for the look-ahead (a solve, not the whole map)."""
+        arm = self.arm
+        if arm.redundant and self._key[2] == FLOAT_ELBOW:
+            G, cond, *_ = self._maps(q, J, T, track=False)
+            return G @ d, cond
+        if self._key[1] == TOOL:
+            R = T[:3, :3]
+            d = np.concatenate([R @ d[0:3], R @ d[3:6], d[6:]])
+        Jw = np.vstack([J, elbow_gradient(arm, q)[None]]) if arm.redundant else J
+        sv = np.linalg.svd(Jw, compute_uv=False)
+        if not sv[-1] > 0:
+            return np.full(arm.dof, np.inf), math.inf
+        return np.linalg.solve(Jw, d), float(sv[0] / sv[-1])
 
     def _local(self) -> _Local:
         """G = d(joints)/d(rates), M = d(actuators)/d(rates) and the condition number here."""
         Jact = self.gen.actuator_jacobian_here
         if self._key[0] == JOINTS:
             return _Local(np.eye(self.arm.dof), Jact, math.nan)
-        G, cond, pinv, null, _ = self._maps(self.q, self.arm.jacobian(self.q), self.T)
+        G, cond, pinv, null = self._maps(self.q, self.arm.jacobian(self.q), self.T)
         return _Local(G, Jact @ G, cond, pinv, null)
 
-    def _watched(self) -> str:
-        return "J+z4" if self._key[2] == HOLD_ELBOW else "J"
+    # -- the look-ahead -----------------------------------------------------------------------
+    def _plan(self, loc: _Local, d: np.ndarray, v_here: float, a_here: float, j_here: float,
+              rows: np.ndarray) -> None:
+        """This tick's share of the look-ahead for the command direction d (unit):
 
-    def _look_ahead(self, loc: _Local, d: np.ndarray, v_here: float, a_here: float,
-                    j_here: float, rows):
-        """What the path ahead allows, for the command direction d (unit).
+        * the probe, one ``PROBE_STEP`` along the command's joint direction: the slope of
+          1/cond^2 (approaching a singularity?) and the path's curvature in actuator space
+          x'': at path speed s' the actuators accelerate by x'' s'^2 even at constant speed,
+          so s' is kept under sqrt(CURVATURE_SHARE a / |x''|) (time-optimal path
+          parametrisation's velocity limit; near a fold of the held elbow's IK this is what
+          slows the tool first), and under the speed limit where the filter will be once it
+          has turned its acceleration round;
+        * the points ``AHEAD`` (fractions of the braking distance) along the command, solved
+          exactly: actuator positions, 1/cond^2 and the speed allowed there; where there is
+          no solution or a bound is passed, the farthest distance that is still fine.
 
-        Returns (singularity factor, probe slope, curvature speed limit here), and refreshes
-        ``_ahead``:
-
-        * MoveIt Servo's rule: past ``slow``, and only while the command leads toward the
-          singularity, the speed falls linearly to zero at ``stop``. The slope d(1/cond)/ds
-          along the command's joint direction comes from a probe one ``PROBE_STEP`` along it
-          (``(direction, slope)``, for the stop check; None for joint rates).
-        * The path's curvature in actuator space, x'' (from the same probe): at path speed
-          s' the actuators accelerate by x'' s'^2 even at constant speed, so s' is kept under
-          sqrt(CURVATURE_SHARE a / |x''|) (time-optimal path parametrisation's velocity
-          limit). Near a fold of the held elbow's IK this is what slows the tool first.
-        * The points ``AHEAD`` (fractions of the braking distance) along the command, solved
-          exactly: the speed allowed there (gains, curvature, bounds, singularity; 0 where
-          there is no solution or a bound is passed). The stop check keeps the braking
-          profile under them (like the generator's lever look-ahead). Refreshed one point a
-          tick at high rates, all of them when the command turns.
+        Refreshed within ``PLAN_PERIOD_S``, spread over the ticks; all at once when the
+        command turns.
         """
-        self.cond = loc.cond
-        self._loc, self._dir, self._x_curv = loc, d, None
-        joints = self._key[0] == JOINTS
-        due = self._due(d)
+        twist = self._key[0] == TWIST
+        probe_stale = self._probe is None or float(self._probe["d"] @ d) < SAME_DIRECTION
+        stale = [i for i, e in enumerate(self._ahead)
+                 if e is None or float(e["d"] @ d) < SAME_DIRECTION]
+        every, k = self._every, self.ticks
+        if probe_stale or stale:
+            do_probe, points = True, list(range(len(AHEAD)))
+        else:
+            do_probe = k % every["probe"] == 1 % every["probe"]
+            points = []
+            if k % every["point"] == 3 % every["point"]:
+                points = (list(range(len(AHEAD))) if every["all_points"]
+                          else [(k // every["point"]) % len(AHEAD)])
+        if not do_probe and not points:
+            return
         speed = max(float(np.linalg.norm(self._u)), v_here)
         horizon = max(1.3 * self._brake_length,
                       speed * speed / (2 * a_here) + speed * a_here / (2 * j_here))
         horizon = min(horizon + 2 * self.dt * speed, 2.0 * speed)  # a 2 s look at most
-        cfgs = []  # (index, distance, q, pose) of the points due
-        for i in due:
+        cfgs = []
+        for i in points:
             ell = AHEAD[i] * horizon
-            q_i, T_i, _ = self._configuration(d * ell, loc) if ell > 0 else (self.q, self.T,
-                                                                               None)
+            q_i, T_i, _ = self._configuration(d * ell, loc)
             cfgs.append((i, ell, q_i, T_i))
-        Jact = self.gen.actuator_jacobian_here
-        a_full = rows[1] / self.settings.accel_share
-        th = self.settings.thresholds(self.arm.id, self._watched())
-        if joints:
+        if not twist:
+            if do_probe:
+                self._probe = {"d": d, "slope": 0.0, "v_curv": math.inf, "x_curv": None,
+                               "dirq": None}
             for i, ell, q_i, T_i in cfgs:
-                self._ahead[i] = self._entry(d, ell, q_i, T_i, None, None, None, rows, th,
-                                             loc.cond)
-            return 1.0, None, math.inf
+                self._ahead[i] = self._entry(d, ell, q_i, T_i, None, None, None, rows)
+            return
         dq = loc.G @ d
-        step = float(np.max(np.abs(dq)))
-        if step == 0.0 or not math.isfinite(loc.cond):  # singular here: the stop check brakes
-            return 1.0, None, math.inf
-        h_q = PROBE_STEP * dq / step  # the probe step in joints, max-norm PROBE_STEP
-        h_s = PROBE_STEP / step  # the same step as path length
-        batch = [self.q + h_q]
+        size = float(np.max(np.abs(dq)))
+        if size == 0.0 or not math.isfinite(size):  # singular here: the stop check brakes
+            self._probe = {"d": d, "slope": -1.0, "v_curv": 0.0, "x_curv": None, "dirq": None}
+            return
+        h_q = PROBE_STEP * dq / size  # the probe step in joints, max-norm PROBE_STEP
+        h_s = PROBE_STEP / size  # the same step as path length
+        batch = [self.q + h_q] if do_probe else []
         for _, _, q_i, _ in cfgs:
             if q_i is not None:
                 batch += [q_i, q_i + h_q]
-        Jb = self.arm.jacobian(np.stack(batch))
-        # here: the singularity slope and the curvature
-        G_p, c_p, *_ = self._maps(batch[0], Jb[0], self.T, track=False)
-        slope = (_nu(c_p) - _nu(loc.cond)) / PROBE_STEP  # of 1/cond^2, per probe step
-        sigma_s = 1.0
-        if slope < 0.0 and loc.cond > th.slow:
-            sigma_s = float(np.clip((th.stop - loc.cond) / (th.stop - th.slow), 0.0, 1.0))
-        L = np.vstack([loc.M, loc.G])
-        L_p = np.vstack([Jact @ G_p, G_p])
-        Lp_d = L_p @ d
-        v_curv = _curvature_speed(L @ d, Lp_d, h_s, a_full)
-        # the speed limit falling on the way (lever arms, gains): where the rates will be once
-        # the filter has turned its acceleration round, ~2 a/j from now
-        dv = (_along(L_p, d, rows)[0] - v_here) / h_s
-        if dv < 0.0:
-            ahead = max(float(np.linalg.norm(self._u)), v_here) * (
-                2.0 * a_here / j_here + 2.0 * self.dt)
-            v_curv = min(v_curv, max(v_here + dv * ahead, 0.0))
-        self._x_curv = (Lp_d[:len(loc.M)] - loc.M @ d) / h_s  # d2x/ds2 along d
-        k = 1
+        Jb = self.arm.jacobian(np.stack(batch)) if batch else None
+        k = 0
+        Jact = self.gen.actuator_jacobian_here
+        if do_probe:
+            k = 1
+            gd_p, c_p = self._along_at(batch[0], Jb[0], self.T, d)
+            x1 = np.concatenate([loc.M @ d, dq])
+            x2 = np.concatenate([Jact @ gd_p, gd_p])
+            v_curv = _curvature_speed(x1, x2, h_s, rows[1] / self.settings.accel_share)
+            # the speed limit falling on the way (lever arms, gains): where the rates will
+            # be once the filter has turned its acceleration round, ~2 a/j from now
+            dv = (_along(x2[:, None], np.ones(1), rows)[0] - v_here) / h_s
+            if dv < 0.0:
+                ahead = speed * (2.0 * a_here / j_here + 2.0 * self.dt)
+                v_curv = min(v_curv, max(v_here + dv * ahead, 0.0))
+            self._probe = {"d": d, "slope": (_nu(c_p) - _nu(loc.cond)) / PROBE_STEP,
+                           "v_curv": v_curv, "x_curv": (x2[:len(loc.M)] - x1[:len(loc.M)]) / h_s,
+                           "dirq": h_q / PROBE_STEP}
         for i, ell, q_i, T_i in cfgs:
             pair = ()  # a twist point without a solution
             if q_i is not None:
                 pair = (Jb[k], Jb[k + 1])
                 k += 2
-            self._ahead[i] = self._entry(d, ell, q_i, T_i, pair, h_q, h_s, rows, th, loc.cond)
-        return sigma_s, (h_q / PROBE_STEP, slope), v_curv
+            self._ahead[i] = self._entry(d, ell, q_i, T_i, pair, h_q, h_s, rows)
 
-    def _entry(self, d, ell, q_i, T_i, pair, h_q, h_s, rows, th, cond_here) -> dict:
-        """One look-ahead point: where it is (actuators, 1/cond) and the speed allowed there
-        (see ``_look_ahead``). A point without a solution keeps the farthest distance found
-        solvable before it (bisection), the path's end."""
+    def _entry(self, d, ell, q_i, T_i, pair, h_q, h_s, rows) -> dict:
+        """One look-ahead point (see ``_plan``)."""
+        th = self._thresholds()
         entry = {"d": d, "ell": ell, "odo": self._odometer, "x": None, "nu": math.nan,
                  "v": 0.0, "a": math.inf, "j": math.inf, "why": "speed ahead"}
         x_i = None if q_i is None else self.arm.actuators(q_i)
@@ -590,24 +634,24 @@ class ServoMove:
                     lo_ok, ok = mid, (q_m, T_m)
             entry.update(ell=lo_ok, why=why)
             if ok is not None and pair is not None:  # how singular it is there (a fold?)
-                _, c_ok, *_ = self._maps(ok[0], self.arm.jacobian(ok[0]), ok[1], track=False)
+                _, c_ok = self._along_at(ok[0], self.arm.jacobian(ok[0]), ok[1], d)
                 entry["nu_end"] = _nu(c_ok)
             return entry
         entry["x"] = x_i
         Jact = self.gen.actuator_jacobian_here
-        if not pair:  # joint rates: straight in joint space
+        if pair is None:  # joint rates: straight in joint space
             v_i, a_i, j_i = _along(np.vstack([Jact, np.eye(self.arm.dof)]), d, rows)
             entry.update(v=v_i, a=a_i, j=j_i)
             return entry
-        G_i, c_i, *_ = self._maps(q_i, pair[0], T_i, track=False)
-        G_ip, *_ = self._maps(q_i + h_q, pair[1], T_i, track=False)
-        L_i = np.vstack([Jact @ G_i, G_i])
-        v_i, a_i, j_i = _along(L_i, d, rows)
-        v_c = _curvature_speed(L_i @ d, np.vstack([Jact @ G_ip, G_ip]) @ d, h_s,
+        gd_i, c_i = self._along_at(q_i, pair[0], T_i, d)
+        gd_ip, _ = self._along_at(q_i + h_q, pair[1], T_i, d)
+        x1 = np.concatenate([Jact @ gd_i, gd_i])
+        v_i, a_i, j_i = _along(x1[:, None], np.ones(1), rows)
+        v_c = _curvature_speed(x1, np.concatenate([Jact @ gd_ip, gd_ip]), h_s,
                                rows[1] / self.settings.accel_share)
-        entry.update(v=min(v_i, v_c), nu=1.0 / (c_i * c_i), a=a_i, j=j_i,
+        entry.update(v=min(v_i, v_c), nu=_nu(c_i), a=a_i, j=j_i,
                      why="speed ahead" if v_i <= v_c else "curvature ahead")
-        if th.slow < c_i < th.stop and c_i > cond_here:
+        if th is not None and th.slow < c_i < th.stop and c_i > self.cond:
             entry.update(v=entry["v"] * (th.stop - c_i) / (th.stop - th.slow),
                          why="singularity")
         return entry
@@ -619,11 +663,11 @@ class ServoMove:
         (interpolated between points), the path has no solution, or 1/cond^2 (linear in
         the distance to a fold, so interpolated) falls to the singularity threshold's."""
         x_here = self.gen.actuator_state()[0]
-        th = self.settings.thresholds(self.arm.id, self._watched()) \
-            if self._key[0] == TWIST else None
+        th = self._thresholds()
+        nu_stop = _nu(th.stop) if th is not None else 0.0
         pts = []
         for e in self._ahead:
-            if e is not None and float(e["d"] @ d) >= 0.98:
+            if e is not None and float(e["d"] @ d) >= SAME_DIRECTION:
                 s_e = e["ell"] - (self._odometer - e["odo"])
                 if s_e > 0.0:
                     pts.append((s_e, e))
@@ -635,19 +679,16 @@ class ServoMove:
         for s_e, e in pts:
             if e["x"] is None:
                 nu_end = e.get("nu_end", math.nan)
-                if th is not None and math.isfinite(nu_end):
-                    nu_stop = 1.0 / (th.stop * th.stop)
-                    if nu_end < nu_stop and nu_end < nu_prev:
-                        f = (nu_prev - nu_stop) / (nu_prev - nu_end) if nu_prev > nu_stop else 0.0
-                        s_e, e = s_prev + f * (s_e - s_prev), {"why": "singularity"}
+                if th is not None and math.isfinite(nu_end) and nu_end < nu_stop \
+                        and nu_end < nu_prev:
+                    f = (nu_prev - nu_stop) / (nu_prev - nu_end) if nu_prev > nu_stop else 0.0
+                    s_e, e = s_prev + f * (s_e - s_prev), {"why": "singularity"}
                 if s_e < wall:
                     wall, why = s_e, e["why"]
                 break
             x = e["x"]
             for bound, up in ((self.hi, True), (self.lo, False)):
-                past = x > bound if up else x < bound
-                deeper = x > x_prev if up else x < x_prev
-                hit = past & deeper
+                hit = ((x > bound) & (x > x_prev)) if up else ((x < bound) & (x < x_prev))
                 if hit.any():
                     before = (x_prev <= bound) if up else (x_prev >= bound)
                     f = np.where(before & hit, (bound - x_prev) / np.where(
@@ -656,30 +697,22 @@ class ServoMove:
                     s_hit = s_prev + float(f[i]) * (s_e - s_prev)
                     if s_hit < wall:
                         wall, why = s_hit, f"limit {self.arm.actuator_names[i]}"
-            if th is not None and math.isfinite(e["nu"]):
-                nu_stop = 1.0 / (th.stop * th.stop)
-                if e["nu"] < nu_stop and e["nu"] < nu_prev:
-                    f = (nu_prev - nu_stop) / (nu_prev - e["nu"]) if nu_prev > nu_stop else 0.0
-                    s_hit = s_prev + f * (s_e - s_prev)
-                    if s_hit < wall:
-                        wall, why = s_hit, "singularity"
+            if th is not None and math.isfinite(e["nu"]) and e["nu"] < nu_stop \
+                    and e["nu"] < nu_prev:
+                f = (nu_prev - nu_stop) / (nu_prev - e["nu"]) if nu_prev > nu_stop else 0.0
+                s_hit = s_prev + f * (s_e - s_prev)
+                if s_hit < wall:
+                    wall, why = s_hit, "singularity"
             a_min, j_min = min(a_min, e["a"]), min(j_min, e["j"])
             if s_e >= wall:
                 break
             speeds.append((s_e, e["v"], e["why"]))
             s_prev, x_prev = s_e, x
-            nu_prev = e["nu"] if math.isfinite(e["nu"]) else nu_prev
+            if math.isfinite(e["nu"]):
+                nu_prev = e["nu"]
         return wall, why, speeds, a_min, j_min
 
-    def _due(self, d: np.ndarray) -> list[int]:
-        """Look-ahead points to (re)compute this tick: those aimed elsewhere, else one."""
-        stale = [i for i, e in enumerate(self._ahead) if e is None or float(e["d"] @ d) < 0.98]
-        if stale:
-            return list(range(len(AHEAD)))
-        if self.dt >= 0.004:
-            return list(range(len(AHEAD)))
-        return [self.ticks % len(AHEAD)]
-
+    # -- the filter and the stop check --------------------------------------------------------
     def _profile(self, target: np.ndarray, A: np.ndarray, Jk: np.ndarray):
         """One ruckig tick toward the target rates: (increment, rates, their rates, finished)."""
         inp = self._inp
@@ -708,7 +741,7 @@ class ServoMove:
             inp.synchronization = sync
             try:
                 return call()
-            except RuckigError:
+            except (RuckigError, ValueError):
                 continue
             finally:
                 inp.synchronization = Synchronization.Phase
@@ -728,60 +761,53 @@ class ServoMove:
             return np.full(self.m, np.inf)
         return np.array(self._traj.at_time(self._traj.duration)[0])
 
-    def _unsafe(self, new, A, Jk, loc: _Local, slope) -> str | None:
+    def _unsafe(self, new, A, Jk, loc: _Local, walls) -> str | None:
         """Why taking ``new`` would leave no stop short of a limit (None: it is safe).
 
-        The stop is the jerk-limited brake from the new state: it must end inside every bound
-        and short of the singularity threshold, and on its way stay under the speeds the
-        look-ahead points allow."""
+        The stop is the jerk-limited brake from the new state: it must end short of the
+        first wall the look-ahead saw and stay under the speeds it allows on the way; inside
+        every bound by the local (second-order) prediction too; and short of the
+        singularity threshold by the probe's slope of 1/cond^2."""
         delta, u, ud, _ = new
         P = delta + self._brake_displacement(u, ud, A, Jk)
         if not np.all(np.isfinite(P)):
             return "braking"
         self._brake_length = float(np.linalg.norm(P))
-        why = self._past_a_wall(delta, P, _nu(loc.cond))
-        if why is not None:
-            return why
+        d = self._dir
+        if walls is not None and d is not None:
+            wall, why, speeds, _, _ = walls
+            if float(P @ d) >= wall:
+                return why
+            if speeds:
+                traj = self._traj
+                step = float(delta @ d)
+                for t in np.linspace(0.0, traj.duration, 7)[1:]:
+                    p, v, _ = traj.at_time(t)
+                    s_at = step + float(np.asarray(p) @ d)
+                    v_at = float(np.asarray(v) @ d)
+                    for s_e, allowed, reason in speeds:
+                        if s_at >= s_e and v_at > allowed * (1 + 1e-9) + 1e-12:
+                            return reason
         x, _, _ = self.gen.actuator_state()
         dx = loc.M @ P
-        if self._x_curv is not None and self._dir is not None:  # the gain grows on the way
-            s_stop = float(P @ self._dir)
-            dx = dx + 0.5 * self._x_curv * s_stop * abs(s_stop)
+        probe = self._probe
+        if probe is not None and probe["x_curv"] is not None and d is not None:
+            s_stop = float(P @ d)  # the gain grows on the way
+            dx = dx + 0.5 * probe["x_curv"] * s_stop * abs(s_stop)
         x_stop = x + dx
         over = ((x_stop > self.hi) & (dx > 0)) | ((x_stop < self.lo) & (dx < 0))
         if over.any():
             return "limit " + self.arm.actuator_names[int(np.flatnonzero(over)[0])]
-        if slope is not None and slope[1] < 0.0:
-            d, rate = slope
-            s_stop = float((loc.G @ P) @ d) / float(d @ d)  # the stop, along d
-            th = self.settings.thresholds(self.arm.id, self._watched())
-            if _nu(loc.cond) + rate * max(s_stop, 0.0) < _nu(th.stop):
+        th = self._thresholds()
+        if th is not None and probe is not None and probe["dirq"] is not None \
+                and probe["slope"] < 0.0:
+            dirq = probe["dirq"]
+            s_stop = float((loc.G @ P) @ dirq) / float(dirq @ dirq)  # the stop, along it
+            if _nu(loc.cond) + probe["slope"] * max(s_stop, 0.0) < _nu(th.stop):
                 return "singularity"
         return None
 
-    def _past_a_wall(self, delta: np.ndarray, P: np.ndarray, nu_here: float) -> str | None:
-        """Does the brake profile just computed (from the state after ``delta``; it ends at
-        ``P`` from here) reach a wall of the path ahead, or pass a point faster than it
-        allows?"""
-        d = self._dir
-        if d is None:
-            return None
-        wall, why, speeds, _, _ = self._walls(d, nu_here)
-        if float(P @ d) >= wall:
-            return why
-        if not speeds:
-            return None
-        traj = self._traj
-        step = float(delta @ d)
-        for t in np.linspace(0.0, traj.duration, 9)[1:]:
-            p, v, _ = traj.at_time(t)
-            s_at = step + float(np.asarray(p) @ d)
-            v_at = float(np.asarray(v) @ d)
-            for s_e, allowed, reason in speeds:
-                if s_at >= s_e and v_at > allowed * (1 + 1e-9) + 1e-12:
-                    return reason
-        return None
-
+    # -- the path -----------------------------------------------------------------------------
     def _pose_after(self, delta: np.ndarray) -> np.ndarray:
         """The reference pose after the task-space increment delta (exact: no drift; a zero
         angular increment leaves the rotation untouched)."""
@@ -804,8 +830,7 @@ class ServoMove:
         arm = self.arm
         kind, _, elbow = self._key
         if kind == JOINTS:
-            q = self.q + delta
-            return q, None, None
+            return self.q + delta, None, None
         T = self._pose_after(delta)
         if arm.redundant and elbow == FLOAT_ELBOW:
             return self._newton(self.q + loc.G @ delta, T, loc.pinv), T, None
