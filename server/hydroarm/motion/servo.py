@@ -75,6 +75,8 @@ SAME_DIRECTION = 0.98
 #: The share of the acceleration limits the path's curvature may use at constant speed (the
 #: rest, ``ServoSettings.accel_share``, is for speeding up and braking along the path).
 CURVATURE_SHARE = 0.3
+#: An acceleration above its budget is brought back inside within this (s).
+UNWIND_S = 0.1
 #: A wall ahead (a bound, the end of the solutions, the singularity threshold) is approached
 #: no faster than braking on this share of the capacity would allow.
 WALL_SHARE = 0.5
@@ -249,6 +251,7 @@ class ServoMove:
         self.limited_by: str | None = None
         self.cond = math.nan
         self._key: tuple | None = None
+        self._switch: RateCommand | None = None  # a command in other coordinates, waiting
         self._null_prev: np.ndarray | None = None
         self._odometer = 0.0  # path length travelled (rate units), for the look-ahead
         self._brake_length = 0.0  # how far the last stop check's brake went
@@ -259,15 +262,22 @@ class ServoMove:
 
     # -- commands -------------------------------------------------------------------------
     def command(self, cmd: RateCommand) -> None:
-        """Follow ``cmd`` from now on (the dead-man timer restarts)."""
+        """Follow ``cmd`` from now on (the dead-man timer restarts). A command in other
+        coordinates (the frame, joint rates or twist, the elbow held or floating) first brings
+        the motion in the old ones to rest along its path, then starts."""
         key = self._key_of(cmd)
-        if key != self._key:
-            self._setup(key)
-        self._cmd = cmd
-        self._xi = self._rates_of(cmd)
         self.age = 0.0
         self.stopping = False
         self.reason = None
+        if key != self._key:
+            if self._key is not None and (self._u.any() or self._ud.any()):
+                self._switch = cmd  # brake first (see step)
+                self._xi = np.zeros(self.m)
+                return
+            self._setup(key)
+        self._switch = None
+        self._cmd = cmd
+        self._xi = self._rates_of(cmd)
 
     def stop(self, reason: str) -> None:
         """Brake to rest along the path (jerk-limited); ``done`` once still."""
@@ -301,6 +311,11 @@ class ServoMove:
         s = self.settings
         if not self.stopping and self.age > s.timeout_s + 1e-9:
             self.stop(f"no rate command for {1e3 * s.timeout_s:.0f} ms (dead-man)")
+        if self._switch is not None and not self._u.any() and not self._ud.any():
+            cmd, self._switch = self._switch, None  # at rest: now in the new coordinates
+            age = self.age
+            self.command(cmd)
+            self.age = age
         xi = np.zeros(self.m) if self.stopping else self._xi
         if not xi.any() and not self._u.any() and not self._ud.any():
             self.scale, self.limited_by = 0.0, None
@@ -363,10 +378,11 @@ class ServoMove:
         q_next = self._advance(delta, loc)
         self._u, self._ud = u, ud
         self.scale, self.limited_by = sigma, limited
-        if self.stopping and finished and not np.any(np.abs(u) > 1e-12):
+        if (self.stopping or self._switch is not None) and finished \
+                and not np.any(np.abs(u) > 1e-12):
             self._u[:] = 0.0
             self._ud[:] = 0.0
-            self.done = True
+            self.done = self.stopping
         return q_next
 
     # -- the rates and their limits ---------------------------------------------------------
@@ -416,21 +432,43 @@ class ServoMove:
         u, ud = self._u, self._ud
         ref = target if target.any() else u
         n = float(np.linalg.norm(ref))
+        A = Jk = None
         if n > 0.0:
             d = ref / n
-            tol = 1e-9 * (1.0 + float(np.abs(u).max()) + float(np.abs(ud).max()))
+            tol = 1e-6 * (float(np.abs(u).max()) + float(np.abs(ud).max()) + n)
             if (np.abs(u - (u @ d) * d).max() <= tol and np.abs(ud - (ud @ d) * d).max() <= tol
                     and (not target.any() or np.abs(target - (target @ d) * d).max() <= tol)):
                 _, alpha, beta = _along(L, d, rows)
                 w = np.abs(d) + 1e-9
-                return (np.maximum(alpha * w, np.abs(ud) * (1.0 + 1e-9) + 1e-12),
-                        beta * w)
-        w = np.abs(target) + np.abs(u) + 0.1 * np.abs(ud)
-        w = w / max(float(w.max()), 1e-300) + 1e-9
-        spend = np.abs(L) @ w
-        alpha = float(np.min(rows[1] / spend))
-        beta = float(np.min(rows[2] / spend))
-        return np.maximum(alpha * w, np.abs(ud) * (1.0 + 1e-9) + 1e-12), beta * w
+                A, Jk = alpha * w, beta * w
+        if A is None:
+            w = np.abs(target) + np.abs(u) + 0.1 * np.abs(ud)
+            w = w / max(float(w.max()), 1e-300) + 1e-9
+            absL = np.abs(L)
+            spend = absL @ w
+            A = float(np.min(rows[1] / spend)) * w
+            Jk = float(np.min(rows[2] / spend)) * w
+            # each rate may still unwind the acceleration it carries (the command turned, the
+            # frame changed) at the pace of its own axis' budget, jerk/acceleration
+            with np.errstate(divide="ignore", invalid="ignore"):
+                pace = np.nanmin(rows[2][:, None] / absL, axis=0) / np.nanmin(
+                    rows[1][:, None] / absL, axis=0)
+            Jk = np.maximum(Jk, np.where(np.isfinite(pace), np.abs(ud) * pace, 0.0))
+        # The budgets move with the configuration. A braking acceleration must still unwind
+        # before its rate crosses zero (else the arm would stop, then accelerate backwards):
+        # jerk >= ud^2 / (2 |u|) for those rates; an acceleration above a shrunk budget is
+        # taken down, not cut.
+        braking = (u * ud < 0.0) & (u * target >= 0.0)  # (reversing: crossing zero is meant)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            unwind = np.where(braking, ud * ud / (2.0 * np.abs(u)), 0.0)
+        # (an ordinary stop ends with unwind ~ Jk; within a few ticks of zero an overshoot is
+        # a few um/s at most: left alone, a jerk spike would be worse)
+        collapsed = (unwind > 1.5 * Jk) & (np.abs(u) > 3.0 * self.dt * np.abs(ud))
+        Jk = np.where(collapsed, np.minimum(unwind, 1e6), Jk)
+        # an acceleration above its budget (entering at speed, the budget shrunk) is brought
+        # back inside within UNWIND_S
+        Jk = np.maximum(Jk, (np.abs(ud) - A) / UNWIND_S)
+        return np.maximum(A, np.abs(ud) * (1.0 + 1e-9) + 1e-12), Jk
 
     # -- the maps from rates to joints --------------------------------------------------------
     def _setup(self, key: tuple) -> None:
@@ -458,16 +496,21 @@ class ServoMove:
         if key[0] == JOINTS:
             self._u, self._ud = qd, qdd
             return
-        J = self.arm.jacobian(self.q)
-        rows = [J]
-        if self.arm.redundant:
+        self._null_prev = None
+
+        def rate_map(q: np.ndarray) -> np.ndarray:  # joint rates -> these rates (base frame)
+            J = self.arm.jacobian(q)
+            if not self.arm.redundant:
+                return J
             if key[2] == HOLD_ELBOW:
-                rows.append(elbow_gradient(self.arm, self.q)[None])
-            else:
-                self._null_prev = None
-                rows.append(self._maps(self.q, J, self.T)[3][None])
-        A = np.vstack(rows)
-        u, ud = A @ qd, A @ qdd
+                return np.vstack([J, elbow_gradient(self.arm, q)[None]])
+            return np.vstack([J, self._maps(q, J, self.T, track=False)[3][None]])
+
+        A = rate_map(self.q)
+        u = A @ qd
+        # d/dt (A qd) = A qdd + (dA/dt) qd: the second term is large entering at speed
+        h = 1e-6 / max(float(np.abs(qd).max()), 1e-300)
+        ud = A @ qdd + ((rate_map(self.q + h * qd) - A) / h) @ qd if qd.any() else A @ qdd
         if key[1] == TOOL:
             R = self.T[:3, :3]
             for vec in (u, ud):
@@ -598,8 +641,8 @@ class ServoMove:
             # the speed limit falling on the way (lever arms, gains): where the rates will
             # be once the filter has turned its acceleration round, ~2 a/j from now
             dv = (_along(x2[:, None], np.ones(1), rows)[0] - v_here) / h_s
-            if dv < 0.0:
-                ahead = speed * (2.0 * a_here / j_here + 2.0 * self.dt)
+            if dv < 0.0:  # (at the speed now: its fixed point v = v_here / (1 - dv k) > 0)
+                ahead = float(np.linalg.norm(self._u)) * (2.0 * a_here / j_here + 2.0 * self.dt)
                 v_curv = min(v_curv, max(v_here + dv * ahead, 0.0))
             self._probe = {"d": d, "slope": (_nu(c_p) - _nu(loc.cond)) / PROBE_STEP,
                            "v_curv": v_curv, "x_curv": (x2[:len(loc.M)] - x1[:len(loc.M)]) / h_s,

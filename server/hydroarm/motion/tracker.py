@@ -30,6 +30,9 @@ log = logging.getLogger("hydroarm.motion")
 
 #: Two poses closer than this (max-abs over the 4x4) are the same held pose.
 SAME_POSE = 1e-9
+#: A rate command starts at once if no actuator moves faster than this share of its speed
+#: limit; a faster motion is braked first (its straight-line continuation may be a poor path).
+RATE_ENTRY_SHARE = 0.1
 
 
 class Tracker:
@@ -47,11 +50,13 @@ class Tracker:
         self.rate_move: ServoMove | None = None
         self.servo_settings = ServoSettings()
         self.rate_ended: str | None = None  # why the last rate session ended (once, for events)
+        self._rate_pending: list | None = None  # [command, age s] waiting for the arm to slow
 
     # -- reading ----------------------------------------------------------------------------
     @property
     def mode(self) -> str:
-        if self.rate_move is not None and self.gen.mode != ESTOP:
+        if (self.rate_move is not None or self._rate_pending is not None) \
+                and self.gen.mode != ESTOP:
             return RATE
         return self.gen.mode
 
@@ -63,15 +68,16 @@ class Tracker:
     @property
     def target(self) -> np.ndarray:
         """Where the arm is going: the joint target, the elbow move's end, or (holding) here."""
-        if (self.elbow_move is None and self.gen.mode == HOLD) or self.rate_move is not None:
+        if (self.elbow_move is None and self.gen.mode == HOLD) or self.rate_move is not None \
+                or self._rate_pending is not None:
             return self.gen.joints
         return self._target
 
     @property
     def at_rest(self) -> bool:
         """Arrived and still: nothing left to do."""
-        return (self.elbow_move is None and self.rate_move is None and self.last is not None
-                and self.last.at_target)
+        return (self.elbow_move is None and self.rate_move is None
+                and self._rate_pending is None and self.last is not None and self.last.at_target)
 
     # -- commands ---------------------------------------------------------------------------
     def track(self, q: np.ndarray) -> np.ndarray:
@@ -105,6 +111,7 @@ class Tracker:
         """A jerk-limited stop where the arm is; an elbow path brakes on its manifold, so the
         tool stays where it is held."""
         self._touched()
+        self._rate_pending = None
         if self.rate_move is not None and self.gen.mode != ESTOP:
             self.rate_move.stop("hold")  # braking along its path: the tool keeps its line
             return
@@ -149,6 +156,8 @@ class Tracker:
         """
         if self._quiet:
             return self.last
+        if self._rate_pending is not None and self.rate_move is None:
+            self._rate_start_pending()
         if self.rate_move is not None and self.gen.mode != ESTOP:
             return self._rate_step(self.rate_move)
         move = self.elbow_move
@@ -176,27 +185,59 @@ class Tracker:
     # -- rate control (boom-tip servo) -----------------------------------------------------
     def rate(self, cmd: RateCommand) -> bool:
         """Follow the rate command ``cmd`` (it lives ``servo_settings.timeout_s``: send it again
-        to keep moving). Starts from whatever the arm is doing (a target, an elbow move, rest)
-        without a jump. False while the e-stop is latched."""
+        to keep moving). From rest or a slow motion it starts at once; a faster one (a joint
+        target, an elbow move) first brakes where it is (jerk-limited, on the elbow's manifold)
+        and the rate motion starts from there: continuous either way. False while the e-stop
+        is latched."""
         if self.gen.mode == ESTOP:
             return False
         self._touched()
         move = self.rate_move
-        if move is None or move.done:
-            self.elbow_move = None
+        if move is not None and not move.done:
+            move.command(cmd)
+            return True
+        if self.elbow_move is None and self._slow_enough():
             self.rate_move = ServoMove(self.gen, cmd, self.servo_settings)
             self.rate_ended = None
-        else:
-            move.command(cmd)
+            self._rate_pending = None
+            return True
+        if self._rate_pending is None:  # the stick takes over: stop the running motion first
+            if self.elbow_move is not None:
+                self.elbow_move.stop()
+            else:
+                self.gen.hold()
+        self._rate_pending = [cmd, 0.0]
         return True
+
+    def _slow_enough(self) -> bool:
+        """Slow enough to hand over to rate control straight away."""
+        _, xd, _ = self.gen.actuator_state()
+        v = self.gen.limits_last()[0]
+        return bool(np.all(np.abs(xd) <= RATE_ENTRY_SHARE * v))
 
     def rate_stop(self, reason: str) -> None:
         """End the rate session: brake to rest along the path (jerk-limited)."""
+        self._rate_pending = None
         if self.rate_move is not None:
             self._touched()
             self.rate_move.stop(reason)
 
+    def _rate_start_pending(self) -> None:
+        """A rate command waiting for the arm to slow down: start it, or drop it if it went
+        stale meanwhile (the dead-man)."""
+        pending = self._rate_pending
+        pending[1] += self.gen.dt
+        if pending[1] > self.servo_settings.timeout_s or self.gen.mode == ESTOP:
+            self._rate_pending = None
+            return
+        if self.elbow_move is None and self._slow_enough():
+            self.rate_move = ServoMove(self.gen, pending[0], self.servo_settings)
+            self.rate_move.age = pending[1]
+            self.rate_ended = None
+            self._rate_pending = None
+
     def _end_rate(self, reason: str) -> None:
+        self._rate_pending = None
         if self.rate_move is not None:
             self.rate_move = None
             self.rate_ended = reason
