@@ -27,6 +27,8 @@ __all__ = ["Choice", "Robot", "load_robot"]
 LIMIT_SLACK = 1e-9
 #: Slack (m) on cylinder strokes, for the same reason.
 STROKE_SLACK = 1e-9
+#: ``ik_batch`` solves this many poses at a time (bounded working memory for any N).
+IK_BATCH_CHUNK = 4096
 #: Two IK solutions closer than this (rad, max-abs) are the same solution.
 SAME_SOLUTION = 1e-9
 
@@ -195,11 +197,25 @@ class Robot:
         """
         return self.ik_branches(T, elbow)[0]
 
-    def ik_batch(self, Ts: np.ndarray, elbow: np.ndarray | float | None = None):
+    def ik_batch(self, Ts: np.ndarray, elbow: np.ndarray | float | None = None,
+                 chunk: int = IK_BATCH_CHUNK):
         """Vectorised IK for poses (N, 4, 4) and elbows (N,) or one elbow for all.
 
         Returns (solutions (M, dof), pose_index (M,)), solutions grouped by pose in order.
+        Solved ``chunk`` poses at a time, so the working memory does not grow with N.
         """
+        Ts = np.asarray(Ts, dtype=float)
+        if Ts.ndim == 3 and len(Ts) > chunk:
+            z_all = None if elbow is None else np.broadcast_to(
+                np.asarray(elbow, dtype=float), (len(Ts),))
+            parts = [self._ik_batch(Ts[i:i + chunk], None if z_all is None
+                                    else z_all[i:i + chunk]) for i in range(0, len(Ts), chunk)]
+            starts = range(0, len(Ts), chunk)
+            return (np.concatenate([q for q, _ in parts]),
+                    np.concatenate([p + i for (_, p), i in zip(parts, starts, strict=True)]))
+        return self._ik_batch(Ts, elbow)
+
+    def _ik_batch(self, Ts: np.ndarray, elbow):
         T07 = self._flange_poses(Ts)
         N = T07.shape[0]
         z4 = None

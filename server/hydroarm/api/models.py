@@ -97,8 +97,10 @@ class IkBatchBody(Strict):
             other = self.quaternions if self.quaternions is not None else self.zyz
             if len(other) != n:
                 raise ValueError("positions and orientations must have the same length")
+        if n == 0:
+            raise ValueError("no poses: give at least one")
         if n > MAX_BATCH:
-            raise ValueError(f"at most {MAX_BATCH} poses per call")
+            raise ValueError(f"at most {MAX_BATCH} poses per call, got {n}")
         if isinstance(self.elbows, list) and len(self.elbows) != n:
             raise ValueError("elbows must have one value per pose")
         return self

@@ -13,6 +13,8 @@ import asyncio
 import contextlib
 import json
 import logging
+import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -40,6 +42,11 @@ from .models import (
 log = logging.getLogger("hydroarm.api")
 
 LEASE_HEADER = "X-Hydroarm-Lease"
+#: Request bodies larger than this are refused (413) before they are read into memory:
+#: 100,000 poses as matrices are ~35 MB of JSON.
+MAX_BODY_BYTES = 64 * 1024 * 1024
+#: A batch whose estimated solve time exceeds this is refused (413) rather than started.
+BATCH_BUDGET_S = 30.0
 #: Pushed state: at most this often (the page and the console chart need no more).
 PUSH_HZ = 10.0
 
@@ -108,6 +115,8 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
 
     @app.post("/api/ik")
     def ik(body: IkBody) -> dict:
+        if body.elbow is not None and not arm.redundant:
+            raise ValueError(f"{arm.id} has no elbow parameter: 'elbow' must be null")
         T = body.pose.to_matrix()
         seed = None if body.seed is None else joints_array(arm, body.seed)
         sols, branches = arm.ik_branches(T, body.elbow)
@@ -131,15 +140,39 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
             out["elbow_range"] = [list(iv) for iv in arm.elbow_range(T)]
         return out
 
-    @app.post("/api/ik/batch")
-    def ik_batch(body: IkBatchBody) -> dict:
-        Ts = body.to_matrices()
-        sols, idx = arm.ik_batch(Ts, body.elbows)
-        reachable = np.zeros(len(Ts), dtype=bool)
-        reachable[idx] = True
-        return {"count": len(Ts), "reachable": reachable.tolist(), "pose_index": idx.tolist(),
-                "joints": sols.tolist(),
-                "actuators": arm.actuators(sols).tolist() if len(sols) else []}
+    batches = threading.BoundedSemaphore(1)  # one batch at a time: each can take seconds
+    cost = _batch_cost(arm)
+
+    @app.post("/api/ik/batch", responses={
+        413: {"description": "too much for one call (body size, or estimated solve time)"},
+        429: {"description": "another batch is being solved: retry after it"}})
+    def ik_batch(body: IkBatchBody):
+        """Many poses at once, solved in chunks (bounded memory), one call at a time."""
+        if body.elbows is not None and not arm.redundant:
+            raise ValueError(f"{arm.id} has no elbow parameter: 'elbows' must be null")
+        n = len(body.matrices if body.matrices is not None else body.positions)
+        estimate = n * cost[body.elbows is not None]
+        if estimate > BATCH_BUDGET_S:
+            most = int(BATCH_BUDGET_S / cost[body.elbows is not None])
+            return JSONResponse(status_code=413, content={"detail": (
+                f"{n} poses would take about {estimate:.0f} s here (limit "
+                f"{BATCH_BUDGET_S:g} s): send at most {most} per call"
+                + ("" if body.elbows is not None or not arm.redundant else
+                   ", or give elbows (much faster)"))})
+        if not batches.acquire(blocking=False):
+            return JSONResponse(status_code=429, headers={"Retry-After": "1"}, content={
+                "detail": "another /api/ik/batch call is being solved: retry after it"})
+        try:
+            Ts = body.to_matrices()
+            sols, idx = arm.ik_batch(Ts, body.elbows)
+            reachable = np.zeros(len(Ts), dtype=bool)
+            reachable[idx] = True
+            content = {"count": len(Ts), "reachable": reachable.tolist(),
+                       "pose_index": idx.tolist(), "joints": sols.tolist(),
+                       "actuators": arm.actuators(sols).tolist() if len(sols) else []}
+        finally:
+            batches.release()
+        return JSONResponse(content)  # already plain lists: skip FastAPI's re-encoding
 
     @app.get("/api/state")
     def state() -> dict:
@@ -195,6 +228,8 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
     def target(request: Request, body: TargetBody,
                lease: str | None = Header(None, alias=LEASE_HEADER)):
         source = source_of(request)
+        if body.elbow is not None and not arm.redundant:
+            raise ValueError(f"{arm.id} has no elbow parameter: 'elbow' must be null")
         if body.joints is not None:
             out = dashboard.set_target_joints(joints_array(arm, body.joints), lease, source)
         else:
@@ -206,6 +241,8 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
               lease: str | None = Header(None, alias=LEASE_HEADER)):
         """hrm7: move the elbow to z4 with the tool held still at its current target pose.
         Sent again while the elbow moves (a dragged slider), it continues from where it is."""
+        if not arm.redundant:
+            raise ValueError(f"{arm.id} has no elbow parameter")
         out = dashboard.set_elbow(body.elbow, lease, source_of(request))
         return answer(out, joints=list(out.joints) if out.joints else None, elbow=out.elbow)
 
@@ -242,11 +279,72 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
         def index() -> RedirectResponse:
             return RedirectResponse("/docs")
 
+    app.add_middleware(BodyLimit, max_bytes=MAX_BODY_BYTES)
     if policy is not None:
         app.add_middleware(AccessGuard, policy=policy,
                            on_refuse=lambda kind, source, code, detail: dashboard.refuse(
                                kind, source, code, detail))
     return app
+
+
+def _batch_cost(arm) -> dict[bool, float]:
+    """Seconds per pose of ``ik_batch`` on this machine, without and with elbows (measured
+    on a small batch when the app starts; a generous estimate: 2x the measurement)."""
+    rng = np.random.default_rng(0)
+    lo, hi = arm.joint_limits.T
+    q = rng.uniform(lo, hi, (256, arm.dof))
+    q = q[arm.within_limits(q)][:64]
+    T = arm.fk(q)
+    out = {}
+    for with_elbows in (False, True):
+        z = arm.elbow(q) if with_elbows and arm.redundant else None
+        t0 = time.perf_counter()
+        arm.ik_batch(T, z)
+        out[with_elbows] = 2.0 * (time.perf_counter() - t0) / len(q) + 2e-6  # + JSON, lists
+    return out
+
+
+class BodyLimit:
+    """ASGI middleware: refuse (413) a request body over ``max_bytes``, declared or streamed,
+    before it is all in memory."""
+
+    def __init__(self, app, max_bytes: int):
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        declared = dict(scope.get("headers", [])).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
+            return await self._too_large(send)
+        seen = 0
+
+        async def counted():
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > self.max_bytes:
+                    raise _BodyTooLargeError
+            return msg
+
+        try:
+            return await self.app(scope, counted, send)
+        except _BodyTooLargeError:
+            return await self._too_large(send)
+
+    async def _too_large(self, send) -> None:
+        body = json.dumps({"detail": f"request body over {self.max_bytes // 2**20} MB: split "
+                                     "it (at most 100,000 poses per batch)"}).encode()
+        await send({"type": "http.response.start", "status": 413, "headers": [
+            (b"content-type", b"application/json"), (b"content-length",
+                                                      str(len(body)).encode())]})
+        await send({"type": "http.response.body", "body": body})
+
+
+class _BodyTooLargeError(Exception):
+    pass
 
 
 async def _pushed_states(request: Request, dashboard: Dashboard):

@@ -19,10 +19,27 @@ class PoseError(ValueError):
     """A pose that cannot be used: wrong shape, non-finite, or not a rotation."""
 
 
-def _finite(name: str, value: np.ndarray) -> np.ndarray:
+def _at(bad: np.ndarray) -> str:
+    """' at index i' of the first True in a batch mask (empty for a single item): errors in a
+    batch name the offending pose."""
+    bad = np.asarray(bad)
+    if bad.ndim == 0:
+        return ""
+    idx = np.argwhere(bad)
+    if len(idx) == 0:
+        return ""
+    i = tuple(int(v) for v in idx[0])
+    return f" at index {i[0] if len(i) == 1 else list(i)}"
+
+
+def _finite(name: str, value: np.ndarray, item_ndim: int = 1) -> np.ndarray:
+    """As floats; refused (naming the first bad index of a batch) if NaN or infinite."""
     arr = np.asarray(value, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise PoseError(f"{name} contains NaN or infinity")
+    ok = np.isfinite(arr)
+    if not np.all(ok):
+        bad = ~ok.reshape((*arr.shape[:arr.ndim - item_ndim], -1)).all(axis=-1) \
+            if arr.ndim >= item_ndim else ~ok
+        raise PoseError(f"{name} contains NaN or infinity{_at(bad)}")
     return arr
 
 
@@ -53,8 +70,10 @@ def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
     if q.shape[-1] != 4:
         raise PoseError(f"quaternion must have 4 components (w, x, y, z), got shape {q.shape}")
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
-    if np.any(np.abs(norm - 1.0) > 1e-3):
-        raise PoseError(f"quaternion must be unit length, got norm {np.ravel(norm)[0]:.6g}")
+    bad = np.abs(norm[..., 0] - 1.0) > 1e-3
+    if np.any(bad):
+        first = norm[..., 0][bad].ravel()[0]
+        raise PoseError(f"quaternion must be unit length{_at(bad)}, got norm {first:.6g}")
     w, x, y, z = np.moveaxis(q / norm, -1, 0)
     m = np.stack(
         [
@@ -133,16 +152,16 @@ def matrix_to_zyz(rot: np.ndarray) -> np.ndarray:
 
 def check_rotation(rot: np.ndarray, name: str = "rotation") -> np.ndarray:
     """Return ``rot`` as a proper rotation (projected with SVD if slightly off); refuse others."""
-    R = _finite(name, rot)
+    R = _finite(name, rot, item_ndim=2)
     if R.shape[-2:] != (3, 3):
         raise PoseError(f"{name} must be 3x3, got shape {R.shape}")
     err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
     det = np.linalg.det(R)
-    if np.any(err > ROTATION_TOLERANCE) or np.any(det <= 0):
+    bad = (err > ROTATION_TOLERANCE) | (det <= 0)
+    if np.any(bad):
         raise PoseError(
-            f"{name} is not a rotation matrix (orthonormality error {np.max(err):.3g}, "
-            f"determinant {np.ravel(det)[0]:.6g})"
-        )
+            f"{name} is not a rotation matrix{_at(bad)} (orthonormality error "
+            f"{np.ravel(err[bad])[0]:.3g}, determinant {np.ravel(det[bad])[0]:.6g})")
     if np.any(err > 1e-12):
         u, _, vt = np.linalg.svd(R)
         R = u @ vt
@@ -163,11 +182,12 @@ def make_pose(rotation: np.ndarray, position: np.ndarray) -> np.ndarray:
 
 def check_pose(T: np.ndarray) -> np.ndarray:
     """Validate transform(s) (..., 4, 4): finite, a proper rotation block, last row 0 0 0 1."""
-    M = _finite("matrix", T)
+    M = _finite("matrix", T, item_ndim=2)
     if M.shape[-2:] != (4, 4):
         raise PoseError(f"pose matrix must be 4x4, got shape {M.shape}")
-    if np.any(np.abs(M[..., 3, :] - np.array([0, 0, 0, 1.0])) > 1e-9):
-        raise PoseError("pose matrix last row must be [0, 0, 0, 1]")
+    bad_row = np.any(np.abs(M[..., 3, :] - np.array([0, 0, 0, 1.0])) > 1e-9, axis=-1)
+    if np.any(bad_row):
+        raise PoseError(f"pose matrix last row must be [0, 0, 0, 1]{_at(bad_row)}")
     R = M[..., :3, :3]
     # Orthonormality from the six column dot products (cheaper than R^T R for big batches).
     c0, c1, c2 = R[..., :, 0], R[..., :, 1], R[..., :, 2]
