@@ -44,6 +44,7 @@ class RobotModel:
     continuous: np.ndarray  # (dof,) bool
     actuators: tuple  # RotaryActuator | LinkageCylinder | RpyWristCylinders
     path: Path
+    collision: CollisionSpec | None = None  # the [collision] tables, if the file has them
 
 
 def _req(table: dict, key: str, where: str):
@@ -160,6 +161,9 @@ def read_model(name_or_path: str | Path) -> RobotModel:
     if not np.all(np.isfinite(tool)):
         raise ModelError("[tool] translation must be finite")
 
+    collision = None
+    if "collision" in data:
+        collision = _collision(data["collision"], tuple(names), tuple(actuators))
     return RobotModel(
         id=str(robot.get("id", path.stem)), name=str(robot.get("name", path.stem)),
         source=str(robot.get("source", "")), convention=convention,
@@ -167,7 +171,8 @@ def read_model(name_or_path: str | Path) -> RobotModel:
         joint_names=tuple(names), joint_limits=np.array(limits), home=np.array(home),
         max_velocity=np.array(vel),
         max_acceleration=np.array(acc), max_jerk=np.array(jerk),
-        continuous=np.array(continuous), actuators=tuple(actuators), path=path)
+        continuous=np.array(continuous), actuators=tuple(actuators), path=path,
+        collision=collision)
 
 
 def _check_linkage(cyl: LinkageCylinder, lo: float, hi: float, where: str) -> None:
@@ -183,3 +188,152 @@ def _check_linkage(cyl: LinkageCylinder, lo: float, hi: float, where: str) -> No
         raise ModelError(
             f"{where}: the joint range needs strokes [{ends.min():.4f}, {ends.max():.4f}] m, "
             f"outside the cylinder's [0, {cyl.stroke}] m")
+
+
+# -- collision geometry ([collision] tables; used by hydroarm.envelope) -----------------------
+@dataclass(frozen=True)
+class LinkCapsule:
+    """A capsule fixed to body ``link`` (0 base, k the link moved by joint k-1), in DH frame k."""
+
+    link: int
+    start: tuple[float, float, float]
+    end: tuple[float, float, float]
+    radius: float
+
+
+@dataclass(frozen=True)
+class CylinderCapsules:
+    """A hydraulic cylinder's barrel and rod as ``(start, end, radius)`` along its pin-to-pin
+    axis: the barrel measured from the base pin, the rod from the rod pin (negative = toward
+    the base pin), so both follow the stroke."""
+
+    actuator: str
+    barrel: tuple[float, float, float]
+    rod: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class StaticPart:
+    """A fixed part of the base in the base frame: a box (``size``) or a vertical cylinder
+    (``radius``, ``height``; ``center`` at mid height)."""
+
+    shape: str
+    center: tuple[float, float, float]
+    size: tuple[float, float, float] | None = None
+    radius: float | None = None
+    height: float | None = None
+
+
+@dataclass(frozen=True)
+class CollisionSpec:
+    """The [collision] tables: capsules per link and cylinder, the base's fixed parts, the
+    payload capsule in the tool frame, bodies exempt from the ground check, allowed pairs."""
+
+    links: tuple[LinkCapsule, ...]
+    cylinders: tuple[CylinderCapsules, ...]
+    base: tuple[StaticPart, ...]
+    payload: LinkCapsule  # link = dof + 1: the tool frame
+    ground_exempt: tuple[str, ...]
+    allowed_pairs: tuple[tuple[str, str], ...]
+    near_pairs: tuple[tuple[str, str], ...] | None = None  # body pairs the per-tick check keeps
+
+
+def link_body_name(k: int, joint_names: tuple[str, ...]) -> str:
+    """``link_0_base``, ``link_<k>_<joint k-1 name>``: the names collision messages use."""
+    return "link_0_base" if k == 0 else f"link_{k}_{joint_names[k - 1]}"
+
+
+def collision_body_names(joint_names: tuple[str, ...], actuators: tuple) -> tuple[str, ...]:
+    """Every body a [collision] table may name: links, cylinder barrels and rods, payload."""
+    cylinders = [n for a in actuators if a.kind in ("linkage_cylinder", "rpy_wrist")
+                 for n in a.names]
+    return (*(link_body_name(k, joint_names) for k in range(len(joint_names) + 1)),
+            *(f"{n}_{part}" for n in cylinders for part in ("barrel", "rod")), "payload")
+
+
+def _vec3(value, where: str) -> tuple[float, float, float]:
+    if not isinstance(value, list) or len(value) != 3:
+        raise ModelError(f"{where} must be [x, y, z], got {value!r}")
+    for k, v in enumerate(value):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ModelError(f"{where}[{k}] must be a finite number, got {v!r}")
+    return tuple(float(v) for v in value)  # type: ignore[return-value]
+
+
+def _capsule(table: dict, where: str, link: int) -> LinkCapsule:
+    return LinkCapsule(link, _vec3(_req(table, "start", where), f"{where}.start"),
+                       _vec3(_req(table, "end", where), f"{where}.end"),
+                       _pos(table, "radius", where))
+
+
+def _axial(table, where: str) -> tuple[float, float, float]:
+    if not isinstance(table, dict):
+        raise ModelError(f"{where} must be {{ start, end, radius }}")
+    start, end = _num(table, "start", where), _num(table, "end", where)
+    if start > end:
+        raise ModelError(f"{where}: start must be <= end")
+    return start, end, _pos(table, "radius", where)
+
+
+def _collision(table: dict, joint_names: tuple[str, ...], actuators: tuple) -> CollisionSpec:
+    dof = len(joint_names)
+    links = []
+    for i, t in enumerate(table.get("link", [])):
+        where = f"collision.link[{i}]"
+        k = _req(t, "link", where)
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= dof:
+            raise ModelError(f"{where}.link must be a body index 0..{dof}, got {k!r}")
+        links.append(_capsule(t, where, k))
+    cylinder_names = {n for a in actuators if a.kind in ("linkage_cylinder", "rpy_wrist")
+                      for n in a.names}
+    cylinders = []
+    for i, t in enumerate(table.get("cylinder", [])):
+        where = f"collision.cylinder[{i}]"
+        name = _req(t, "actuator", where)
+        if name not in cylinder_names:
+            raise ModelError(f"{where}.actuator: no hydraulic cylinder named {name!r} "
+                             f"(have {sorted(cylinder_names)})")
+        cylinders.append(CylinderCapsules(name, _axial(_req(t, "barrel", where),
+                                                       f"{where}.barrel"),
+                                          _axial(_req(t, "rod", where), f"{where}.rod")))
+    base = []
+    for i, t in enumerate(table.get("base", [])):
+        where = f"collision.base[{i}]"
+        if "box" in t:
+            b = t["box"]
+            size = _vec3(_req(b, "size", f"{where}.box"), f"{where}.box.size")
+            if min(size) <= 0:
+                raise ModelError(f"{where}.box.size must be positive")
+            base.append(StaticPart("box", _vec3(_req(b, "center", where), f"{where}.box.center"),
+                                   size=size))
+        elif "cylinder" in t:
+            c = t["cylinder"]
+            base.append(StaticPart("cylinder", _vec3(_req(c, "center", where),
+                                                     f"{where}.cylinder.center"),
+                                   radius=_pos(c, "radius", f"{where}.cylinder"),
+                                   height=_pos(c, "height", f"{where}.cylinder")))
+        else:
+            raise ModelError(f"{where} needs a box or a cylinder")
+    payload_table = table.get("payload", {"start": [0, 0, 0], "end": [0, 0, 0], "radius": 0.05})
+    payload = _capsule(payload_table, "collision.payload", dof + 1)
+    known = set(collision_body_names(joint_names, actuators))
+
+    def body(name, where: str) -> str:
+        if name not in known:
+            raise ModelError(f"{where}: no body named {name!r}")
+        return name
+
+    exempt = tuple(body(n, f"collision.ground_exempt[{i}]")
+                   for i, n in enumerate(table.get("ground_exempt", [])))
+    def pairs_of(key: str) -> list[tuple[str, str]]:
+        out = []
+        for i, pair in enumerate(table.get(key, [])):
+            if not isinstance(pair, list) or len(pair) != 2:
+                raise ModelError(f"collision.{key}[{i}] must be [body, body]")
+            out.append((body(pair[0], f"collision.{key}[{i}][0]"),
+                        body(pair[1], f"collision.{key}[{i}][1]")))
+        return out
+
+    near = tuple(pairs_of("near_pairs")) if "near_pairs" in table else None
+    return CollisionSpec(tuple(links), tuple(cylinders), tuple(base), payload, exempt,
+                         tuple(pairs_of("allowed_pairs")), near)
