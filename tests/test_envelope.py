@@ -449,3 +449,33 @@ def test_with_payload_grows_the_tool_envelope(env, arm):
     assert d_small - d_big == pytest.approx(0.4 - env.spec.payload.radius, abs=1e-9)
     with pytest.raises(ValueError):
         env.with_payload(-1.0)
+
+
+def test_per_tick_branch_and_bound_equals_brute_force(env, arm):
+    """``assess`` prunes zone pairs by bounds; its scale must never exceed the law evaluated on
+    every pair the per-tick check keeps, computed exactly at both finite-difference points,
+    and equals it unless its round limit made it fall back to a bound."""
+    from hydroarm.envelope import closing_scale
+    from hydroarm.envelope.kernel import FD_STEP
+
+    scene, qs = _zones_near(env, arm, np.random.default_rng(21), n=10)
+    e = env.with_scene(scene)
+    C, S = e.n_capsules, len(e._self_i)
+    keep = np.ones(len(e.pair_names), dtype=bool)
+    keep[C:C + S] = False
+    keep[C + e._tick_self] = True
+    keep[C + S:] = (e._zone_tick_big == 0).reshape(-1)
+    m, tau = e.pair_margins(), e.time_constant
+    rng = np.random.default_rng(22)
+    slowed = equal = 0
+    for q in qs[:25]:
+        v = full_speed(rng.normal(size=arm.dof), arm.max_velocity)
+        h = FD_STEP / np.max(np.abs(v))
+        D = e.distances(np.stack([q, q + h * v]), influence=np.inf)
+        brute = closing_scale(D[0], (D[1] - D[0]) / h, m, tau)[keep].min()
+        scale = e.assess(q, v).scale
+        assert scale <= brute + 1e-9
+        equal += abs(scale - brute) <= 1e-9
+        slowed += brute < 1.0
+    assert slowed >= 5  # the scene is close enough for the law to bind
+    assert equal >= 22

@@ -13,8 +13,8 @@ the end of ``models/hrm7.toml``; rerun it after changing an arm's geometry. What
   0.1 mm and the radius recomputed after rounding, so the printed numbers stay conservative.
 * **Cylinders**: the barrel and rod meshes (in the cylinder frame, z from the base pin to the
   rod pin) get one capsule each on the z axis, so they need no orientation about it.
-* **The base**: it does not move, so its pieces are kept as fixed boxes or vertical cylinders
-  (whichever is smaller): a flat base plate is no capsule.
+* **The base**: it does not move, so its pieces are kept as fixed axis-aligned boxes around
+  them: a flat base plate is no capsule.
 * **Allowed pairs** (never checked), as MoveIt's setup assistant does: bodies next to each other
   in the chain; each cylinder part with the bodies its pins are on and with its other part;
   pairs within ``self_margin`` at the home configuration; pairs within it in most random
@@ -223,24 +223,15 @@ def fit_axial(mesh: trimesh.Trimesh) -> tuple[float, float, float]:
 
 
 def fit_static(mesh: trimesh.Trimesh) -> list[StaticPart]:
-    """The base's pieces as boxes or vertical cylinders, whichever is smaller, rounded out."""
+    """The base's pieces as axis-aligned boxes, rounded out. (A flat round plate fits a
+    vertical cylinder more tightly, but the box contains it, is exact and cheaper in the
+    kernel, and lets the per-tick check bound closing speeds by direction.)"""
     parts = []
     for pts in _pieces(mesh):
         lo = np.floor(pts.min(axis=0) / RESOLUTION) * RESOLUTION
         hi = np.ceil(pts.max(axis=0) / RESOLUTION) * RESOLUTION
-        c2, _ = _circle(pts[:, :2])
-        c2 = np.round(c2 / RESOLUTION) * RESOLUTION
-        r = math.ceil(float(np.linalg.norm(pts[:, :2] - c2, axis=1).max()) / RESOLUTION
-                      + 1e-6) * RESOLUTION
-        box_volume = float(np.prod(hi - lo))
-        cyl_volume = math.pi * r * r * float(hi[2] - lo[2])
-        zc, h = round(0.5 * (lo[2] + hi[2]), 6), round(float(hi[2] - lo[2]), 6)
-        if cyl_volume <= box_volume:
-            parts.append(StaticPart("cylinder", (float(c2[0]), float(c2[1]), zc), radius=r,
-                                    height=h))
-        else:
-            parts.append(StaticPart("box", tuple(np.round(0.5 * (lo + hi), 6).tolist()),
-                                    size=tuple(np.round(hi - lo, 6).tolist())))
+        parts.append(StaticPart("box", tuple(np.round(0.5 * (lo + hi), 6).tolist()),
+                                size=tuple(np.round(hi - lo, 6).tolist())))
     return parts
 
 

@@ -51,8 +51,9 @@ GROUND = "ground"
 BIG = 1e9
 #: Joint step (rad, largest joint) of the finite difference that gives d(distance)/dt.
 FD_STEP = 1e-4
-#: Safety factor on the capsule speeds that size the per-tick influence distance.
-SPEED_SAFETY = 1.25
+#: Safety factor on the capsule speeds (finite differences of the endpoints, accurate to
+#: ~FD_STEP relative; points between the endpoints move no faster: the velocity is affine).
+SPEED_SAFETY = 1.01
 #: Zone pairs computed exactly per round of the per-tick branch and bound.
 BATCH = 16
 #: Rounds of exact zone pairs per tick; past them the least remaining bound is used as is.
@@ -166,6 +167,7 @@ class _Chain:
 
 
 _EYE = np.eye(4)
+_QUARTERS = np.array([0.25, 0.75])[:, None, None]  # the quarter points of an axis
 
 
 class Envelope:
@@ -275,6 +277,7 @@ class Envelope:
         self._self_i, self._self_j = si, sj
         self._self_gather = np.concatenate([si, C + si, sj, C + sj])
         self._self_r = self.radius[si] + self.radius[sj]
+        self._self_reach = self._self_r + self.half_length[si] + self.half_length[sj]
         # The per-tick subset: body pairs that can come near (all of them if the model file
         # does not say); path checks and clearance always use every pair.
         near = None if spec.near_pairs is None else {frozenset(p) for p in spec.near_pairs}
@@ -332,10 +335,11 @@ class Envelope:
             if r[4] and near is not None:
                 tick[:, k] &= [frozenset((self.body_names[b], base_name)) in near for b in body]
         self._zone_tick_big = BIG * ~tick  # added to the per-tick bound of pairs left out
-        # Broad-phase offset per pair: rounding + capsule radius + quarter length (BIG if the
-        # pair does not count).
+        # Broad-phase offsets per pair: rounding + capsule radius + L/8 (five axis points) or
+        # + L/2 (the midpoint alone); BIG if the pair does not count.
         self._zone_offset = (zp[6][None, :] + self.radius[:, None]
-                             + 0.5 * self.half_length[:, None] - BIG * ~counts_zone)
+                             + 0.25 * self.half_length[:, None] - BIG * ~counts_zone)
+        self._zone_offset_mid = self._zone_offset + 0.75 * self.half_length[:, None]
         self.ground_z = float(scene.ground_z)
         self._ground_offset = self.ground_z + self.radius - BIG * self._ground_exempt
         # The pair table: ground (one per capsule), self pairs, zones (C x Z, capsule-major).
@@ -404,42 +408,115 @@ class Envelope:
         return AE
 
     # -- distances ---------------------------------------------------------------------------
-    def _base_terms(self, AE: np.ndarray, tick: bool = False
+    def _base_terms(self, AE: np.ndarray, tick: bool = False, threshold: float | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
-        """Exact ground (C, B) and capsule-capsule (S, B) distances (BIG where not counted);
-        with ``tick`` only the self pairs the per-tick check keeps."""
+        """Ground (C, B) and capsule-capsule (S, B) distances (BIG where not counted); with
+        ``tick`` only the self pairs the per-tick check keeps. All exact, except with a
+        ``threshold`` (batches): then capsule pairs whose bounding spheres are further apart
+        than it hold that lower bound."""
         C = self.n_capsules
         ground = np.minimum(AE[2, :C], AE[2, C:])
         ground -= self._ground_offset[:, None]
         gather, r = (self._tick_gather, self._tick_r) if tick else (self._self_gather,
                                                                   self._self_r)
         S = len(r)
+        if threshold is not None and S:
+            mid = AE[:, :C] + AE[:, C:]
+            mid *= 0.5
+            gap = np.take(mid, self._self_i, axis=1) - np.take(mid, self._self_j, axis=1)
+            own = np.sqrt(geo._dot(gap, gap))
+            own -= self._self_reach[:, None]
+            flat = np.flatnonzero(own <= threshold)
+            if len(flat):
+                k, b = np.divmod(flat, AE.shape[2])
+                cols = AE.reshape(3, -1)  # column capsule * B + configuration
+                B = AE.shape[2]
+                ends = [np.take(cols, idx * B + b, axis=1) for idx in
+                        (self._self_i[k], C + self._self_i[k], self._self_j[k],
+                         C + self._self_j[k])]
+                own.reshape(-1)[flat] = geo.segment_segment(*ends) - r[k]
+            return ground, own
         g = np.take(AE, gather, axis=1)
         own = geo.segment_segment(g[:, :S], g[:, S:2 * S], g[:, 2 * S:3 * S], g[:, 3 * S:])
         own -= r[:, None]
         return ground, own
 
-    def _zone_lower(self, AE: np.ndarray, config: int | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
+    def _zone_lower(self, AE: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Lower bounds (C, Z, B) of every capsule-zone distance, and the capsule midpoints.
 
-        The zone's bounding-box SDF at the capsule axis' ends and midpoint (every axis point
-        is within a quarter of the length of one of them; SDFs are 1-Lipschitz), less that
-        quarter, the capsule radius and the zone's rounding; BIG if the pair does not count.
-        ``config``: only that configuration ((C, Z, 1)).
+        The zone's bounding-box SDF at the capsule axis' midpoint, less half the axis length
+        (SDFs are 1-Lipschitz), the capsule radius and the zone's rounding; BIG if the pair
+        does not count. One point per capsule keeps batches (paths) cheap; the per-tick
+        check uses five and a directional bound (``_zone_bounds_tick``).
         """
         C = self.n_capsules
-        src = AE if config is None else AE[:, :, config:config + 1]
-        mid = src[:, :C] + src[:, C:]
+        mid = AE[:, :C] + AE[:, C:]
         mid *= 0.5
-        pts = np.concatenate([src, mid], axis=1)  # (3, 3C, B): starts, ends, midpoints
-        rel = np.abs(pts[:, :, None] - self._zone_c4)  # (3, 3C, Z, B)
+        rel = np.abs(mid[:, :, None] - self._zone_c4)  # (3, C, Z, B)
         rel -= self._zone_h4
         np.maximum(rel, 0.0, out=rel)
-        sq = geo._dot(rel, rel).reshape(3, C, *rel.shape[2:])
-        lb = np.sqrt(np.minimum.reduce(sq, axis=0))
-        lb -= self._zone_offset[:, :, None]
+        lb = np.sqrt(geo._dot(rel, rel))
+        lb -= self._zone_offset_mid[:, :, None]
         return lb, mid
+
+    def _zone_bounds_tick(self, AE: np.ndarray, rate_scale: float
+                          ) -> tuple[np.ndarray, np.ndarray]:
+        """Per-tick broad phase at q (configuration 0 of AE, configuration 1 one finite
+        difference step on): (C, Z) lower bounds of the pair distances and upper bounds of
+        their closing speeds (m/s).
+
+        Distances: the zone's bounding-box SDF at five axis points, as ``_zone_lower``.
+        Closing speeds: for boxes and spheres (whose bounding-box SDF is their SDF) from the
+        SDF gradient at the five points dotted with their velocities: outside a convex set
+        the gradient is 1/d-Lipschitz, the witness is within L/8 of a sample and velocities
+        are affine along the axis, so closing <= max_k(-rate_k) + (L/8) v / d + |v_E - v_A|/8
+        (d: a lower bound of the axis' distance to the zone). For cylinders: the capsule's
+        speed, v.
+        """
+        C = self.n_capsules
+        A, E = AE[:, :C, 0], AE[:, C:, 0]
+        step = AE[:, :, 1] - AE[:, :, 0]  # (3, 2C): endpoint displacements
+        vA, vE = step[:, :C], step[:, C:]
+        pts = np.empty((3, 5, C))
+        pts[:, 0] = A
+        pts[:, 1] = E
+        np.subtract(E, A, out=pts[:, 2])
+        pts[:, 3:] = pts[:, 2:3] * _QUARTERS[..., 0]
+        pts[:, 2] *= 0.5
+        pts[:, 2:] += A[:, None]
+        vel = np.empty((3, 5, C))
+        vel[:, 0] = vA
+        vel[:, 1] = vE
+        np.subtract(vE, vA, out=vel[:, 2])
+        dv = np.sqrt(geo._dot(vel[:, 2], vel[:, 2]))
+        vel[:, 3:] = vel[:, 2:3] * _QUARTERS[..., 0]
+        vel[:, 2] *= 0.5
+        vel[:, 2:] += vA[:, None]
+        rel = pts.reshape(3, 5 * C, 1) - self._zone_c4[..., 0]  # (3, 5C, Z)
+        sign = np.sign(rel)
+        pos = np.abs(rel, out=rel)
+        pos -= self._zone_h4[..., 0]
+        np.maximum(pos, 0.0, out=pos)
+        sd = np.sqrt(geo._dot(pos, pos))  # (5C, Z)
+        # d(sd)/dt at each point: sign(rel) * pos / sd . v
+        pos *= sign
+        rate = geo._dot(pos, vel.reshape(3, 5 * C, 1)) / (sd + 1e-300)
+        sd = sd.reshape(5, C, -1)
+        lb = np.minimum.reduce(sd, axis=0)
+        lb -= self._zone_offset
+        approach = np.maximum.reduce(-rate.reshape(5, C, -1), axis=0)  # per step
+        speed = np.sqrt(np.maximum(geo._dot(vA, vA), geo._dot(vE, vE)))  # per step, (C,)
+        # The axis' distance to the zone's unrounded core is at least lb + r + rounding.
+        core = lb + self.radius[:, None] + self._zones[6]
+        eighth = 0.25 * self.half_length  # L / 8
+        closing = (eighth * speed)[:, None] / np.maximum(core, 1e-9)
+        closing += approach
+        closing += 0.125 * dv[:, None]
+        closing[core <= 1e-9] = np.inf
+        closing = np.minimum(closing, speed[:, None])
+        closing[:, self._n_box:] = speed[:, None]  # cylinders: no directional bound
+        closing *= rate_scale
+        return lb, closing
 
     @staticmethod
     def _narrow_box(p, q, params) -> np.ndarray:
@@ -499,7 +576,8 @@ class Envelope:
         pair is exact); elsewhere they hold that lower bound.
         """
         B = AE.shape[2]
-        ground, own = self._base_terms(AE)
+        ground, own = self._base_terms(AE, threshold=None if threshold is None or B == 1
+                                       else float(threshold))
         if not self._zones.shape[1]:
             return np.concatenate([ground, own])
         lb, mid = self._zone_lower(AE)
@@ -594,14 +672,13 @@ class Envelope:
         violated = bool(gap[kn] < 0.0)
         Z = self._zones.shape[1]
         if Z:
-            lb = self._zone_lower(AE, config=0)[0][:, :, 0]  # (C, Z) at q
+            lb, closing = self._zone_bounds_tick(AE, rate_scale)  # (C, Z) at q
             mz = m[C + S:].reshape(C, Z)
-            step = AE[:, :, 1] - AE[:, :, 0]
-            disp = geo._dot(step, step)
-            speed = np.sqrt(np.maximum(disp[:C], disp[C:])) * (SPEED_SAFETY * tau * rate_scale)
             room = lb - mz
             room += self._zone_tick_big
-            bound = room / np.maximum(speed, 1e-12)[:, None]  # a lower bound of the pair's scale
+            closing *= SPEED_SAFETY * tau
+            bound = room / np.maximum(closing, 1e-12)  # a lower bound of the pair's scale
+            bound[closing <= 0.0] = np.inf  # moving apart: never binds
             bound[room <= 0.0] = -1.0  # may be inside its margin: always computed
             flat = bound.reshape(-1)
             todo = np.flatnonzero(flat < best[0])
