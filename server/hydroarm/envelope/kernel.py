@@ -15,21 +15,24 @@ vectorised numpy calls over all bodies and over a batch of configurations:
 Bodies and pairs. Each link has capsules in its DH frame; each hydraulic cylinder a barrel
 capsule hanging on its base pin and a rod capsule on its rod pin, both on the pin-to-pin axis
 (so they follow the stroke); the payload is a capsule in the tool frame; the base's fixed
-parts are boxes or vertical cylinders in the base frame, handled like zones (named like the
-base). Pairs are capsule-ground (bodies not exempt), capsule-capsule (bodies not an allowed
-pair) and capsule-zone. Environment pairs (ground, scene zones) keep ``margin``, pairs of the
-arm's own bodies ``self_margin``.
+parts are boxes in the base frame, handled like zones (named like the base). Pairs are
+capsule-ground (bodies not exempt), capsule-capsule (bodies not an allowed pair) and
+capsule-zone. Environment pairs (ground, scene zones) keep ``margin``, pairs of the arm's own
+bodies ``self_margin``. The per-tick check keeps only the capsule pairs the model file lists as
+``near_pairs`` (those that ever come within 0.15 m); paths and ``clearance`` check all.
 
 Exactness: capsule-ground, capsule-capsule, capsule-box and capsule-sphere are exact;
-capsule-vertical-cylinder is a lower bound at most 7.6 % short near the cylinder's rims (see
-``geometry``). The broad phase bounds each capsule-zone pair from below by the zone's bounding
-box SDF at the quarter points of the capsule axis less a quarter of its length (SDFs are
-1-Lipschitz) and computes exactly only the pairs whose bound is below a threshold: the least
-upper bound (for ``clearance``) or an influence distance per capsule (for the speed law and
-path checks). The other pairs report their lower bound, which is above the threshold.
+capsule-vertical-cylinder is a lower bound at most 7.6 % of the axis distance short, only
+near the cylinder's rims (see ``geometry``). Broad phase (batches, paths, ``clearance``): each
+capsule-zone pair is bounded from below by the zone's bounding-box SDF at the capsule axis'
+midpoint less half its length (SDFs are 1-Lipschitz), capsule pairs by bounding spheres, and
+only pairs whose bound is below a threshold are computed exactly: the least upper bound (so
+the least pair is exact) or a margin. The other pairs report their lower bound, which is above
+the threshold. The per-tick check (``assess``) instead bounds each pair's speed scale from
+below (``_zone_bounds_tick``) and computes pairs exactly by branch and bound.
 
-Layout: points and vectors are components first, ``(3, batch, n)``; at one control tick the
-cost is the number of numpy calls, not the number of bodies, so the code keeps calls few.
+Layout: points and vectors are components first, ``(3, n, batch)``; at one control tick the
+cost is the number of numpy calls more than the number of bodies, so the code keeps calls few.
 """
 
 from __future__ import annotations
@@ -167,7 +170,6 @@ class _Chain:
 
 
 _EYE = np.eye(4)
-_QUARTERS = np.array([0.25, 0.75])[:, None, None]  # the quarter points of an axis
 
 
 class Envelope:
@@ -335,11 +337,11 @@ class Envelope:
             if r[4] and near is not None:
                 tick[:, k] &= [frozenset((self.body_names[b], base_name)) in near for b in body]
         self._zone_tick_big = BIG * ~tick  # added to the per-tick bound of pairs left out
-        # Broad-phase offsets per pair: rounding + capsule radius + L/8 (five axis points) or
-        # + L/2 (the midpoint alone); BIG if the pair does not count.
-        self._zone_offset = (zp[6][None, :] + self.radius[:, None]
-                             + 0.25 * self.half_length[:, None] - BIG * ~counts_zone)
-        self._zone_offset_mid = self._zone_offset + 0.75 * self.half_length[:, None]
+        # Broad-phase offsets per pair: rounding + capsule radius + L/2 (the axis midpoint
+        # alone) or + L/4 (ends and midpoint); BIG if the pair does not count.
+        base = zp[6][None, :] + self.radius[:, None] - BIG * ~counts_zone
+        self._zone_offset_mid = base + self.half_length[:, None]
+        self._zone_offset3 = base + 0.5 * self.half_length[:, None]
         self.ground_z = float(scene.ground_z)
         self._ground_offset = self.ground_z + self.radius - BIG * self._ground_exempt
         # The pair table: ground (one per capsule), self pairs, zones (C x Z, capsule-major).
@@ -465,56 +467,68 @@ class Envelope:
         difference step on): (C, Z) lower bounds of the pair distances and upper bounds of
         their closing speeds (m/s).
 
-        Distances: the zone's bounding-box SDF at five axis points, as ``_zone_lower``.
-        Closing speeds: for boxes and spheres (whose bounding-box SDF is their SDF) from the
-        SDF gradient at the five points dotted with their velocities: outside a convex set
-        the gradient is 1/d-Lipschitz, the witness is within L/8 of a sample and velocities
-        are affine along the axis, so closing <= max_k(-rate_k) + (L/8) v / d + |v_E - v_A|/8
-        (d: a lower bound of the axis' distance to the zone). For cylinders: the capsule's
-        speed, v.
+        Distances: the zone's exact SDF (outside) at the axis' ends and midpoint less L/4
+        (every axis point is within L/4 of one; SDFs are 1-Lipschitz), the radius and the
+        rounding. Closing speeds: from the SDF gradient at the three points dotted with their
+        velocities: outside a convex set the gradient is 1/d-Lipschitz, the witness is within
+        L/4 of a sample and velocities are affine along the axis, so closing <= max_k(-rate_k)
+        + (L/4) v / d + |v_E - v_A|/4 (d: a lower bound of the axis' distance to the zone, v
+        the capsule's speed), and never more than v.
         """
         C = self.n_capsules
         A, E = AE[:, :C, 0], AE[:, C:, 0]
         step = AE[:, :, 1] - AE[:, :, 0]  # (3, 2C): endpoint displacements
         vA, vE = step[:, :C], step[:, C:]
-        pts = np.empty((3, 5, C))
+        pts = np.empty((3, 3, C))
         pts[:, 0] = A
         pts[:, 1] = E
-        np.subtract(E, A, out=pts[:, 2])
-        pts[:, 3:] = pts[:, 2:3] * _QUARTERS[..., 0]
+        np.add(A, E, out=pts[:, 2])
         pts[:, 2] *= 0.5
-        pts[:, 2:] += A[:, None]
-        vel = np.empty((3, 5, C))
+        vel = np.empty((3, 3, C))
         vel[:, 0] = vA
         vel[:, 1] = vE
-        np.subtract(vE, vA, out=vel[:, 2])
-        dv = np.sqrt(geo._dot(vel[:, 2], vel[:, 2]))
-        vel[:, 3:] = vel[:, 2:3] * _QUARTERS[..., 0]
+        np.add(vA, vE, out=vel[:, 2])
         vel[:, 2] *= 0.5
-        vel[:, 2:] += vA[:, None]
-        rel = pts.reshape(3, 5 * C, 1) - self._zone_c4[..., 0]  # (3, 5C, Z)
-        sign = np.sign(rel)
-        pos = np.abs(rel, out=rel)
-        pos -= self._zone_h4[..., 0]
-        np.maximum(pos, 0.0, out=pos)
-        sd = np.sqrt(geo._dot(pos, pos))  # (5C, Z)
-        # d(sd)/dt at each point: sign(rel) * pos / sd . v
-        pos *= sign
-        rate = geo._dot(pos, vel.reshape(3, 5 * C, 1)) / (sd + 1e-300)
-        sd = sd.reshape(5, C, -1)
+        dvec = vE - vA
+        dv = np.sqrt(geo._dot(dvec, dvec))
+        P = pts.reshape(3, 3 * C, 1)
+        V = vel.reshape(3, 3 * C, 1)
+        nb = self._n_box
+        sds, rates = [], []
+        if nb:  # boxes and spheres: the (rounded) box SDF and its gradient sign(rel) pos / sd
+            rel = P - self._zone_c4[:, :, :nb, 0]  # (3, 3C, Zb)
+            sign = np.sign(rel)
+            pos = np.abs(rel, out=rel)
+            pos -= self._zone_h4[:, :, :nb, 0]
+            np.maximum(pos, 0.0, out=pos)
+            sd = np.sqrt(geo._dot(pos, pos))
+            pos *= sign
+            sds.append(sd)
+            rates.append(geo._dot(pos, V) / (sd + 1e-300))
+        if self._zones.shape[1] > nb:  # vertical cylinders: radial and axial excess
+            rel = P - self._zone_c4[:, :, nb:, 0]
+            rho = np.hypot(rel[0], rel[1])
+            a1 = np.maximum(rho - self._zones[3, nb:], 0.0)
+            a2 = np.maximum(np.abs(rel[2]) - self._zones[5, nb:], 0.0)
+            sd = np.hypot(a1, a2)
+            radial = (rel[0] * V[0] + rel[1] * V[1]) / (rho + 1e-300)
+            rates.append((a1 * radial + a2 * np.sign(rel[2]) * V[2]) / (sd + 1e-300))
+            sds.append(sd)
+        sd = np.concatenate(sds, axis=1).reshape(3, C, -1) if len(sds) > 1 else \
+            sds[0].reshape(3, C, -1)
+        rate = np.concatenate(rates, axis=1) if len(rates) > 1 else rates[0]
         lb = np.minimum.reduce(sd, axis=0)
-        lb -= self._zone_offset
-        approach = np.maximum.reduce(-rate.reshape(5, C, -1), axis=0)  # per step
+        lb -= self._zone_offset3
+        approach = np.maximum.reduce(-rate.reshape(3, C, -1), axis=0)  # per step
         speed = np.sqrt(np.maximum(geo._dot(vA, vA), geo._dot(vE, vE)))  # per step, (C,)
         # The axis' distance to the zone's unrounded core is at least lb + r + rounding.
         core = lb + self.radius[:, None] + self._zones[6]
-        eighth = 0.25 * self.half_length  # L / 8
-        closing = (eighth * speed)[:, None] / np.maximum(core, 1e-9)
+        quarter = 0.5 * self.half_length  # L / 4: every axis point is that close to a sample
+        closing = (quarter * speed)[:, None] / np.maximum(core, 1e-9)
         closing += approach
-        closing += 0.125 * dv[:, None]
+        closing += 0.25 * dv[:, None]
         closing[core <= 1e-9] = np.inf
         closing = np.minimum(closing, speed[:, None])
-        closing[:, self._n_box:] = speed[:, None]  # cylinders: no directional bound
         closing *= rate_scale
         return lb, closing
 
