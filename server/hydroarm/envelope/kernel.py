@@ -341,7 +341,12 @@ class Envelope:
         # alone) or + L/4 (ends and midpoint); BIG if the pair does not count.
         base = zp[6][None, :] + self.radius[:, None] - BIG * ~counts_zone
         self._zone_offset_mid = base + self.half_length[:, None]
-        self._zone_offset3 = base + 0.5 * self.half_length[:, None]
+        # Bounding spheres (per-tick stage 0): zone radius + rounding + capsule reach; BIG also
+        # for pairs the per-tick check leaves out.
+        bounding = np.where(np.arange(Z) < len(boxes), np.linalg.norm(zp[3:6], axis=0),
+                            np.hypot(zp[3], zp[5]))
+        self._zone_sphere_offset = (base + bounding[None, :] + self.half_length[:, None]
+                                    - self._zone_tick_big)
         self.ground_z = float(scene.ground_z)
         self._ground_offset = self.ground_z + self.radius - BIG * self._ground_exempt
         # The pair table: ground (one per capsule), self pairs, zones (C x Z, capsule-major).
@@ -461,11 +466,11 @@ class Envelope:
         lb -= self._zone_offset_mid[:, :, None]
         return lb, mid
 
-    def _zone_bounds_tick(self, AE: np.ndarray, rate_scale: float
-                          ) -> tuple[np.ndarray, np.ndarray]:
-        """Per-tick broad phase at q (configuration 0 of AE, configuration 1 one finite
-        difference step on): (C, Z) lower bounds of the pair distances and upper bounds of
-        their closing speeds (m/s).
+    def _zone_bounds_tick(self, AE: np.ndarray, rate_scale: float, c: np.ndarray,
+                          z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-tick bounds for capsule-zone pairs (c, z) at q (configuration 0 of AE;
+        configuration 1 is one finite-difference step on): lower bounds of their distances
+        and upper bounds of their closing speeds (m/s), each (K,).
 
         Distances: the zone's exact SDF (outside) at the axis' ends and midpoint less L/4
         (every axis point is within L/4 of one; SDFs are 1-Lipschitz), the radius and the
@@ -476,59 +481,56 @@ class Envelope:
         the capsule's speed), and never more than v.
         """
         C = self.n_capsules
-        A, E = AE[:, :C, 0], AE[:, C:, 0]
-        step = AE[:, :, 1] - AE[:, :, 0]  # (3, 2C): endpoint displacements
-        vA, vE = step[:, :C], step[:, C:]
-        pts = np.empty((3, 3, C))
-        pts[:, 0] = A
-        pts[:, 1] = E
+        X = np.take(AE, np.concatenate([c, C + c]), axis=1)  # (3, 2K, 2)
+        K = len(c)
+        A, E = X[:, :K, 0], X[:, K:, 0]
+        vA, vE = X[:, :K, 1] - A, X[:, K:, 1] - E  # endpoint displacements per step
+        pts = np.empty((3, 3, K))
+        pts[:, 0], pts[:, 1] = A, E
         np.add(A, E, out=pts[:, 2])
         pts[:, 2] *= 0.5
-        vel = np.empty((3, 3, C))
-        vel[:, 0] = vA
-        vel[:, 1] = vE
+        vel = np.empty((3, 3, K))
+        vel[:, 0], vel[:, 1] = vA, vE
         np.add(vA, vE, out=vel[:, 2])
         vel[:, 2] *= 0.5
         dvec = vE - vA
         dv = np.sqrt(geo._dot(dvec, dvec))
-        P = pts.reshape(3, 3 * C, 1)
-        V = vel.reshape(3, 3 * C, 1)
-        nb = self._n_box
-        sds, rates = [], []
-        if nb:  # boxes and spheres: the (rounded) box SDF and its gradient sign(rel) pos / sd
-            rel = P - self._zone_c4[:, :, :nb, 0]  # (3, 3C, Zb)
-            sign = np.sign(rel)
-            pos = np.abs(rel, out=rel)
-            pos -= self._zone_h4[:, :, :nb, 0]
-            np.maximum(pos, 0.0, out=pos)
-            sd = np.sqrt(geo._dot(pos, pos))
-            pos *= sign
-            sds.append(sd)
-            rates.append(geo._dot(pos, V) / (sd + 1e-300))
-        if self._zones.shape[1] > nb:  # vertical cylinders: radial and axial excess
-            rel = P - self._zone_c4[:, :, nb:, 0]
-            rho = np.hypot(rel[0], rel[1])
-            a1 = np.maximum(rho - self._zones[3, nb:], 0.0)
-            a2 = np.maximum(np.abs(rel[2]) - self._zones[5, nb:], 0.0)
-            sd = np.hypot(a1, a2)
-            radial = (rel[0] * V[0] + rel[1] * V[1]) / (rho + 1e-300)
-            rates.append((a1 * radial + a2 * np.sign(rel[2]) * V[2]) / (sd + 1e-300))
-            sds.append(sd)
-        sd = np.concatenate(sds, axis=1).reshape(3, C, -1) if len(sds) > 1 else \
-            sds[0].reshape(3, C, -1)
-        rate = np.concatenate(rates, axis=1) if len(rates) > 1 else rates[0]
-        lb = np.minimum.reduce(sd, axis=0)
-        lb -= self._zone_offset3
-        approach = np.maximum.reduce(-rate.reshape(3, C, -1), axis=0)  # per step
-        speed = np.sqrt(np.maximum(geo._dot(vA, vA), geo._dot(vE, vE)))  # per step, (C,)
-        # The axis' distance to the zone's unrounded core is at least lb + r + rounding.
-        core = lb + self.radius[:, None] + self._zones[6]
-        quarter = 0.5 * self.half_length  # L / 4: every axis point is that close to a sample
-        closing = (quarter * speed)[:, None] / np.maximum(core, 1e-9)
-        closing += approach
-        closing += 0.25 * dv[:, None]
+        speed = np.sqrt(np.maximum(geo._dot(vA, vA), geo._dot(vE, vE)))
+        zp = np.take(self._zones, z, axis=1)  # (7, K)
+        sd = np.empty((3, K))
+        rate = np.empty((3, K))
+        box = z < self._n_box
+        for sel, is_box in ((np.flatnonzero(box), True), (np.flatnonzero(~box), False)):
+            if not len(sel):
+                continue
+            rel = pts[:, :, sel] - zp[0:3, None, sel]  # (3, 3, k)
+            V = vel[:, :, sel]
+            if is_box:  # the (rounded) box SDF and its gradient sign(rel) pos / sd
+                sign = np.sign(rel)
+                pos = np.abs(rel, out=rel)
+                pos -= zp[3:6, None, sel]
+                np.maximum(pos, 0.0, out=pos)
+                d = np.sqrt(geo._dot(pos, pos))
+                pos *= sign
+                r = geo._dot(pos, V) / (d + 1e-300)
+            else:  # vertical cylinder: radial and axial excess
+                rho = np.hypot(rel[0], rel[1])
+                a1 = np.maximum(rho - zp[3, sel], 0.0)
+                a2 = np.maximum(np.abs(rel[2]) - zp[5, sel], 0.0)
+                d = np.hypot(a1, a2)
+                radial = (rel[0] * V[0] + rel[1] * V[1]) / (rho + 1e-300)
+                r = (a1 * radial + a2 * np.sign(rel[2]) * V[2]) / (d + 1e-300)
+            sd[:, sel] = d
+            rate[:, sel] = r
+        half = self.half_length.take(c)
+        lb = sd.min(axis=0) - zp[6] - self.radius.take(c) - 0.5 * half
+        lb += self._zone_tick_big.reshape(-1).take(c * self._zones.shape[1] + z)
+        core = lb + self.radius.take(c) + zp[6]  # the axis' distance to the zone's core
+        closing = (-rate).max(axis=0)
+        closing += 0.5 * half * speed / np.maximum(core, 1e-9)
+        closing += 0.25 * dv
         closing[core <= 1e-9] = np.inf
-        closing = np.minimum(closing, speed[:, None])
+        closing = np.minimum(closing, speed)
         closing *= rate_scale
         return lb, closing
 
@@ -686,25 +688,42 @@ class Envelope:
         violated = bool(gap[kn] < 0.0)
         Z = self._zones.shape[1]
         if Z:
-            lb, closing = self._zone_bounds_tick(AE, rate_scale)  # (C, Z) at q
             mz = m[C + S:].reshape(C, Z)
-            room = lb - mz
-            room += self._zone_tick_big
-            closing *= SPEED_SAFETY * tau
-            bound = room / np.maximum(closing, 1e-12)  # a lower bound of the pair's scale
-            bound[closing <= 0.0] = np.inf  # moving apart: never binds
-            bound[room <= 0.0] = -1.0  # may be inside its margin: always computed
-            flat = bound.reshape(-1)
-            todo = np.flatnonzero(flat < best[0])
-            if len(todo) > BATCH:
-                todo = todo[np.argsort(flat[todo])]
+            # Stage 0, every pair: bounding spheres, and the capsule's speed.
+            step = AE[:, :, 1] - AE[:, :, 0]
+            disp = geo._dot(step, step)
+            reach = np.sqrt(np.maximum(disp[:C], disp[C:])) * (SPEED_SAFETY * tau * rate_scale)
+            mid = AE[:, :C, 0] + AE[:, C:, 0]
+            mid *= 0.5
+            gap = mid[:, :, None] - self._zones[0:3, None, :]
+            room = np.sqrt(geo._dot(gap, gap))
+            room -= self._zone_sphere_offset
+            room -= mz
+            need = np.flatnonzero((room < best[0] * reach[:, None]).reshape(-1))
+            todo = need[:0]
+            if len(need):  # stage 1, the pairs left: the directional bounds
+                c, z = np.divmod(need, Z)
+                lbk, closing = self._zone_bounds_tick(AE, rate_scale, c, z)
+                roomk = lbk - mz.reshape(-1).take(need)
+                closing *= SPEED_SAFETY * tau
+                boundk = roomk / np.maximum(closing, 1e-12)  # a lower bound of the pair's scale
+                boundk[closing <= 0.0] = np.inf  # moving apart: never binds
+                boundk[roomk <= 0.0] = -1.0  # may be inside its margin: always computed
+                keep = boundk < best[0]
+                todo, bound_todo, lb_todo = need[keep], boundk[keep], lbk[keep]
+                order = np.argsort(bound_todo)
+                todo, bound_todo, lb_todo = todo[order], bound_todo[order], lb_todo[order]
+            flat = np.full(C * Z, np.inf)
+            lbf = np.full(C * Z, np.inf)
+            if len(todo):
+                flat[todo] = bound_todo
+                lbf[todo] = lb_todo
             rounds = 0
             while len(todo):
                 if rounds == MAX_ROUNDS:  # give up exactness, stay conservative
                     j = int(todo[np.argmin(flat[todo])])
                     if flat[j] < best[0]:
-                        best = (max(float(flat[j]), 0.0), C + S + j,
-                                float(lb.flat[j] + mz.flat[j]), 0.0)
+                        best = (max(float(flat[j]), 0.0), C + S + j, float(lbf[j]), 0.0)
                     break
                 rounds += 1
                 chunk, todo = todo[:BATCH], todo[BATCH:]
