@@ -394,8 +394,8 @@ def collision_toml(arm: Robot, fit: FitReport) -> str:
         "# from the meshes of hydroarm.meshes; regenerate rather than edit. Every mesh vertex",
         "# is inside its body's capsules. Links: capsules in DH frame k (link 0 = base).",
         "# Cylinders: barrel and rod capsules along the pin-to-pin axis, the barrel measured",
-        "# from the base pin, the rod from the rod pin. Base: fixed boxes / vertical cylinders",
-        "# in the base frame. Payload: a capsule in the tool frame (start = end: a sphere).",
+        "# from the base pin, the rod from the rod pin. Base: fixed boxes in the base frame.",
+        "# Payload: a capsule in the tool frame (start = end: a sphere).",
         "[collision]",
         f"payload = {{ start = {_vec(spec.payload.start)}, end = {_vec(spec.payload.end)}, "
         f"radius = {_num(spec.payload.radius)} }}",

@@ -17,11 +17,13 @@ Which are exact and which are bounds:
   below the sum of their radii.
 * ``segment_rounded_box``: exact for an axis-aligned box with half sizes ``h`` (>= 0) grown by
   ``rounding``: a box is ``rounding = 0``, a sphere is ``h = 0``. Outside, the squared
-  distance along the segment is a convex piecewise quadratic; its minimum is at an end, a face
-  crossing or the stationary point of one of its 26 pieces (one per set of active faces);
-  inside, the signed distance is convex piecewise linear with its minimum at an end, where a
-  coordinate crosses the centre or where two face distances are equal. All 49 candidates are
-  evaluated with the exact point SDF and the least is taken.
+  distance along the segment is a convex piecewise quadratic whose derivative is piecewise
+  linear and nondecreasing: its root lies in one interval between sorted face crossings and
+  is found there by linear interpolation (``segment_box_outside``, 8 candidates). Inside
+  (penetration), the signed distance is convex piecewise linear with its minimum at an end,
+  a face crossing, where a coordinate crosses the centre, where two face distances are
+  equal, or at the stationary point of a piece: 49 candidates, each evaluated with the exact
+  point SDF.
 * ``segment_vertical_cylinder``: a *lower bound* (provably conservative). With q1 the radial
   and q2 the axial excess of a point, the exact SDF is |max(q, 0)| + min(max q, 0); the bound
   replaces the Euclidean norm near the rim by max(q1, q2, (q1 + q2)/sqrt 2): exact on the side,
@@ -185,8 +187,7 @@ def segment_box_outside(p: np.ndarray, q: np.ndarray, center: np.ndarray, half: 
 
 
 def segment_rounded_box(p: np.ndarray, q: np.ndarray, center: np.ndarray, half: np.ndarray,
-                        rounding: np.ndarray | float = 0.0, with_t: bool = False,
-                        inside: bool = True):
+                        rounding: np.ndarray | float = 0.0, with_t: bool = False):
     """Exact signed distance from segments p-q (3, K) to rounded axis-aligned boxes.
 
     ``center``, ``half`` (3, K): the boxes' centres and half sizes (0 for a sphere);
