@@ -159,13 +159,14 @@ class _Chain:
         T = np.cos(th) * self.P
         T += np.sin(th) * self.Q
         T += self.R
+        # Prefix products T_0 ... T_i by a Hillis-Steele scan: log2(dof) batched products.
+        d = 1
+        while d < self.dof:
+            T[:, d:] = T[:, :-d] @ T[:, d:]
+            d *= 2
         F = np.empty((q.shape[0], self.dof + 1, 4, 4))
         F[:, 0] = _EYE
-        acc = T[:, 0]
-        F[:, 1] = acc
-        for i in range(1, self.dof):
-            acc = acc @ T[:, i]
-            F[:, i + 1] = acc
+        F[:, 1:] = T
         return F
 
 
