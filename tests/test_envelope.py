@@ -274,6 +274,23 @@ def test_zone_and_ground_distances_match_dense_sampling(env, arm):
     assert min(checked.values()) > 50, checked
 
 
+def test_clearance_is_the_least_pair_even_when_penetrating(env, arm):
+    """``clearance`` prunes by bounds; it must return the least of all pairs computed
+    exactly, in scenes where the arm is clear and where it is inside zones."""
+    scene, qs = _zones_near(env, arm, np.random.default_rng(31), n=12)
+    e = env.with_scene(scene)
+    penetrating = 0
+    for q in qs[:20]:
+        every = e.distances(q[None], influence=np.inf)[0]
+        c = e.clearance(q)
+        assert c.distance == pytest.approx(every.min(), abs=1e-12)
+        assert every[c.pair] == pytest.approx(c.distance, abs=1e-12)
+        least, _ = e.clearances(q[None])
+        assert least[0] == pytest.approx(every.min(), abs=1e-12)
+        penetrating += c.distance < 0
+    assert penetrating >= 3
+
+
 def test_self_distances_match_dense_sampling(env, arm):
     qs = random_configurations(arm, 3, seed=2)
     for q in qs:

@@ -4,7 +4,7 @@
   ``server/hydroarm/models/hrm7.toml`` in place of the old ones);
 * ``picture --robot hrm7 [--out docs/img/envelope_hrm7.png]``: the capsules over the meshes;
 * ``check --robot hrm7 --scene site.toml [--joints ...]``: the clearance at home (or given
-  joints, degrees) in a scene file, and whether it is inside the margin.
+  joints, degrees) in a scene file, and whether some pair is inside its margin (exit 1).
 """
 
 from __future__ import annotations
@@ -56,10 +56,12 @@ def main(argv: list[str] | None = None) -> int:
     q = arm.home if args.joints is None else [math.radians(v) for v in args.joints]
     env = Envelope(arm, scene)
     c = env.clearance(q)
-    print(f"{arm.id}: nearest {c.body_a} to {c.body_b}: {c.distance:.4f} m"
-          f" ({'inside' if env.violates(q, args.margin) else 'outside'} the margin"
-          f" {args.margin} m)")
-    return 0
+    worst = env.assess(q, [0.0] * arm.dof, margin=args.margin)  # the pair nearest its margin
+    print(f"{arm.id}: nearest pair {c.body_a} to {c.body_b}: {c.distance:.4f} m")
+    print(f"{arm.id}: nearest its margin: {worst.body_a} to {worst.body_b}: "
+          f"{worst.distance:.4f} m, margin {worst.margin:.3f} m: "
+          f"{'INSIDE' if worst.violated else 'clear'}")
+    return 1 if worst.violated else 0
 
 
 if __name__ == "__main__":

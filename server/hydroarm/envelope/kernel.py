@@ -601,6 +601,9 @@ class Envelope:
         if threshold is None:  # the least pair must be exact: up to the least upper bound
             thr = np.minimum(ground.min(axis=0), own.min(axis=0) if own.size else np.inf)
             thr = np.minimum(thr, self._zone_upper_bounds(mid).min(axis=(0, 1)))
+            # The bound uses the SDF outside the zone only: valid for pairs that do not
+            # penetrate, and <= 0 for every pair that does; so never below 0.
+            thr = np.maximum(thr, 0.0)
         else:
             thr = np.float64(threshold)
         flat = np.flatnonzero(lb <= np.minimum(thr, 0.5 * BIG))  # pairs not counted are ~BIG
