@@ -7,7 +7,8 @@ For both arms, two scenes of ten keep-out zones (4 boxes, 3 vertical cylinders, 
 tick it measures, in one run on the same configurations:
 
 * ``assess``: the per-tick check the stream runs (the speed law: ground, near self pairs,
-  zones by branch and bound, finite-difference closing speeds), numpy;
+  zones by branch and bound, finite-difference closing speeds), numpy; and the same with
+  ``self_pairs=False`` (ground and zones only);
 * ``clearance``: the least signed distance over *every* counted pair and its bodies, with
   numpy, coal and python-fcl (the same capsules and zones; the libraries' own AABB-tree
   managers for environment pairs, pair by pair for self pairs);
@@ -123,10 +124,11 @@ def run(robot: str, scene_kind: str, ticks: int, seed: int) -> dict:
     traj = trajectory(env, ticks, seed, clear_paths=scene_kind == "site")
     per_tick = [(q, full_speed(qd, arm.max_velocity) if np.any(qd) else qd) for q, qd in traj]
     t_assess, verdicts = timed(env.assess, per_tick)
+    t_env, _ = timed(lambda q, v: env.assess(q, v, self_pairs=False), per_tick)
     configs = [(q,) for q, _ in traj]
     t_clear, clear = timed(lambda q: env.clearance(q).distance, configs)
     row = {"robot": robot, "scene": scene_kind, "ticks": len(traj),
-           "assess": stats(t_assess), "numpy": stats(t_clear),
+           "assess": stats(t_assess), "env": stats(t_env), "numpy": stats(t_clear),
            "slowed": float(np.mean([v.scale < 1.0 for v in verdicts]))}
     for name, lib in libraries(env).items():
         t_lib, lib_clear = timed(lib.clearance, configs)
@@ -157,12 +159,12 @@ def main() -> None:
     rows = [run(robot, scene, args.ticks, args.seed) for robot in ("hrm7", "hydm6")
             for scene in ("site", "clutter")]
     print()
-    print("per tick, us (p50 / p90 / p99)        assess(numpy)         clearance: numpy"
-          "              coal                   python-fcl")
+    print("per tick, us (p50 / p90 / p99)        assess (all pairs)    assess (ground, zones)"
+          "  clearance: numpy       coal                   python-fcl")
     for r in rows:
         cells = [f"{fmt(r[k]['p50'], '.0f')} / {fmt(r[k]['p90'], '.0f')} / "
                  f"{fmt(r[k]['p99'], '.0f')}" if k in r else "-"
-                 for k in ("assess", "numpy", "coal", "fcl")]
+                 for k in ("assess", "env", "numpy", "coal", "fcl")]
         print(f"{r['robot']:6s} {r['scene']:8s} ({r['ticks']} ticks, slowed "
               f"{100 * r['slowed']:3.0f} %)  " + "   ".join(f"{c:20s}" for c in cells))
     print()
@@ -173,10 +175,12 @@ def main() -> None:
               f"|numpy - fcl| max {fmt(r.get('fcl_diff'), '.4f')} m")
     print()
     for r in rows:
-        p50, p99 = r["assess"]["p50"], r["assess"]["p99"]
-        verdict = "MET" if p99 < TARGET_US else ("median only" if p50 < TARGET_US else "NOT met")
-        print(f"target < {TARGET_US:.0f} us per tick, {r['robot']} {r['scene']}: {verdict} "
-              f"(p50 {p50:.0f} us, p99 {p99:.0f} us)")
+        for key, what in (("assess", "all pairs"), ("env", "ground and zones")):
+            p50, p99 = r[key]["p50"], r[key]["p99"]
+            verdict = ("MET" if p99 < TARGET_US else
+                       "median only" if p50 < TARGET_US else "NOT met")
+            print(f"target < {TARGET_US:.0f} us per tick, {r['robot']} {r['scene']}, {what}: "
+                  f"{verdict} (p50 {p50:.0f} us, p99 {p99:.0f} us)")
     ratios = [r["coal"]["p50"] / r["numpy"]["p50"] for r in rows if "coal" in r]
     if ratios:
         print(f"clearance query, coal / numpy median time: {min(ratios):.2f}x .. "

@@ -496,3 +496,17 @@ def test_per_tick_branch_and_bound_equals_brute_force(env, arm):
         slowed += brute < 1.0
     assert slowed >= 5  # the scene is close enough for the law to bind
     assert equal >= 22
+
+
+def test_environment_only_assessment_leaves_out_the_arms_own_pairs(env, arm):
+    """``self_pairs=False`` is the same law over ground and scene zones only."""
+    scene, qs = _zones_near(env, arm, np.random.default_rng(41), n=10)
+    e = env.with_scene(scene)
+    rng = np.random.default_rng(42)
+    for q in qs[:10]:
+        v = full_speed(rng.normal(size=arm.dof), arm.max_velocity)
+        full, env_only = e.assess(q, v), e.assess(q, v, self_pairs=False)
+        assert env_only.scale >= full.scale - 1e-12
+        assert env_only.body_b == "ground" or env_only.body_b.startswith("zone ")
+        if full.body_b == "ground" or full.body_b.startswith("zone "):
+            assert env_only.scale == pytest.approx(full.scale, abs=1e-12)

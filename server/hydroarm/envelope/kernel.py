@@ -317,6 +317,7 @@ class Envelope:
                              False))
         rows = boxes + cyls
         Z = len(rows)
+        is_part = np.array([r[4] for r in rows], dtype=bool)
         self._n_box = len(boxes)
         self.zone_names = tuple(r[0] for r in rows)
         # Packed parameters (7, Z): centre, half sizes (cylinders: R, R, H/2), rounding.
@@ -348,6 +349,7 @@ class Envelope:
                             np.hypot(zp[3], zp[5]))
         self._zone_sphere_offset = (base + bounding[None, :] + self.half_length[:, None]
                                     - self._zone_tick_big)
+        self._zone_sphere_offset_env = self._zone_sphere_offset - BIG * is_part[None, :]
         self.ground_z = float(scene.ground_z)
         self._ground_offset = self.ground_z + self.radius - BIG * self._ground_exempt
         # The pair table: ground (one per capsule), self pairs, zones (C x Z, capsule-major).
@@ -652,7 +654,7 @@ class Envelope:
 
     def assess(self, q: np.ndarray, qdot: np.ndarray, margin: float = DEFAULT_MARGIN,
                self_margin: float = DEFAULT_SELF_MARGIN,
-               time_constant: float | None = None) -> Assessment:
+               time_constant: float | None = None, self_pairs: bool = True) -> Assessment:
         """The per-tick check: how fast may the arm move at q along the velocity qdot?
 
         ``qdot`` (rad/s) is the velocity the arm would move with if nothing were near (the
@@ -660,9 +662,11 @@ class Envelope:
         ``hydroarm.envelope.speed``; d(distance)/dt is a finite difference along qdot.
 
         Ground and capsule pairs are computed exactly. Zone pairs by branch and bound: a
-        pair's scale is at least (lower bound - margin) / (tau * its capsule's speed), so pairs
-        are computed exactly in that order, ``BATCH`` at a time, until none left can go below
-        the least scale found (pairs that may be inside their margin always are).
+        pair's scale is at least (lower bound - margin) / (tau * its closing-speed bound), so
+        pairs are computed exactly in that order, ``BATCH`` at a time, until none left can go
+        below the least scale found (pairs that may be inside their margin always are).
+        ``self_pairs=False`` leaves out the arm's own pairs (capsule pairs and the base's
+        parts): the environment alone, for a caller that checks those at a lower rate.
         """
         tau = self.time_constant if time_constant is None else float(time_constant)
         q = np.asarray(q, dtype=float)
@@ -678,10 +682,15 @@ class Envelope:
         AE = self._capsules(Q)
         C, S = self.n_capsules, len(self._self_i)
         rate_scale = 1.0 / h if moving else 0.0
-        d = np.concatenate(self._base_terms(AE, tick=True))  # (C + S_tick, 2)
+        if self_pairs:
+            d = np.concatenate(self._base_terms(AE, tick=True))  # (C + S_tick, 2)
+            index = self._tick_pairs
+        else:
+            d = np.minimum(AE[2, :C], AE[2, C:])
+            d -= self._ground_offset[:, None]
+            index = self._tick_pairs[:C]
         d0 = d[:, 0]
         rate = (d[:, 1] - d0) * rate_scale
-        index = self._tick_pairs
         mb = m.take(index)
         s = closing_scale(d0, rate, mb, tau)
         k = int(np.argmin(s))
@@ -701,7 +710,7 @@ class Envelope:
             mid *= 0.5
             gap = mid[:, :, None] - self._zones[0:3, None, :]
             room = np.sqrt(geo._dot(gap, gap))
-            room -= self._zone_sphere_offset
+            room -= self._zone_sphere_offset if self_pairs else self._zone_sphere_offset_env
             room -= mz
             need = np.flatnonzero((room < best[0] * reach[:, None]).reshape(-1))
             todo = need[:0]
