@@ -11,7 +11,12 @@ from importlib import import_module
 from typing import TYPE_CHECKING
 
 __all__ = ["Choice", "ModelError", "PoseError", "Robot", "load_robot"]
-__version__ = "0.1.0"
+try:  # one version, pyproject.toml's, as installed
+    from importlib.metadata import PackageNotFoundError, version
+
+    __version__ = version("hydroarm")
+except PackageNotFoundError:  # pragma: no cover (running from a bare source tree)
+    __version__ = "0+unknown"
 
 _LAZY = {"Choice": "robot", "Robot": "robot", "load_robot": "robot", "ModelError": "model",
          "PoseError": "kinematics.rotations"}

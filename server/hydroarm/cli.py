@@ -61,7 +61,10 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     parser = argparse.ArgumentParser(prog="hydroarm", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"hydroarm {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("plot", help="write the wrist-limit and workspace pictures to PNG")

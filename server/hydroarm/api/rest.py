@@ -77,7 +77,9 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
     ``hydroarm.api.auth``; without one (tests of the API alone) nothing is checked.
     """
     arm = dashboard.arm
-    app = FastAPI(title="hydroarm", version="0.1.0",
+    from .. import __version__
+
+    app = FastAPI(title="hydroarm", version=__version__,
                   description="REST API of the hydroarm teleoperation dashboard. Radians and "
                               "metres everywhere. Authenticate with `Authorization: Bearer "
                               "<token>`; commands that move the arm need the control lease "

@@ -34,7 +34,7 @@ from ..dashboard import Dashboard
 from ..kinematics.rotations import quat_to_matrix
 from .controls import DEG, Controls
 from .operator import Operators
-from .page import PROXY_HEADER, TAB_HEADER, find_dir, mount_page
+from .page import PROXY_HEADER, TAB_HEADER, mount_page, package_dir
 from .scene import ArmScene
 
 log = logging.getLogger("hydroarm.console")
@@ -43,9 +43,10 @@ __all__ = ["Console"]
 
 
 def load_meshes(arm) -> tuple[list[trimesh.Trimesh], list[dict]]:
-    """Link and cylinder meshes: the GLB files in meshes/<robot>/ if there, else generated."""
+    """Link and cylinder meshes: the GLB files shipped for the robot (meshes/<robot>/) if there,
+    else generated from the model (a new model file gets meshes without drawing any)."""
     links, cylinders = meshlib.link_meshes(arm), meshlib.cylinder_meshes(arm)
-    folder = find_dir("HYDROARM_MESHES", "meshes")
+    folder = package_dir("HYDROARM_MESHES", "meshes_data")
     if folder is not None and (folder / arm.id).is_dir():
         d = folder / arm.id
         files = sorted(d.glob("link_*.glb"), key=lambda p: int(p.stem.split("_")[1]))
@@ -56,6 +57,9 @@ def load_meshes(arm) -> tuple[list[trimesh.Trimesh], list[dict]]:
                     f = d / f"{c['name']}_{part}.glb"
                     if f.exists():
                         c[part] = trimesh.load(f, force="mesh")
+            log.info("meshes for %s from %s", arm.id, d)
+            return links, cylinders
+    log.info("meshes for %s generated from its model file", arm.id)
     return links, cylinders
 
 

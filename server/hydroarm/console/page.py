@@ -31,13 +31,15 @@ TAB_HEADER = "X-Hydroarm-Tab"
 TAB_RE = re.compile(r"^[A-Za-z0-9-]{8,64}$")
 
 
-def find_dir(env: str, name: str) -> Path | None:
-    """A top-level project folder (web/, meshes/): env var, or the source checkout."""
-    candidates = [os.environ.get(env), Path(__file__).resolve().parents[3] / name]
-    for c in candidates:
-        if c and Path(c).is_dir():
-            return Path(c)
-    return None
+def package_dir(env: str, name: str) -> Path | None:
+    """A folder shipped inside the package (``web``, ``meshes_data``), read with
+    importlib.resources so an installed wheel finds it as a checkout does; an environment
+    variable may point elsewhere (a development copy)."""
+    override = os.environ.get(env)
+    if override:
+        return Path(override) if Path(override).is_dir() else None
+    folder = Path(str(resources.files("hydroarm").joinpath(name)))
+    return folder if folder.is_dir() else None
 
 
 def viser_client_page() -> bytes:
@@ -75,7 +77,7 @@ document.getElementById("estop").addEventListener("click", async () => {
 
 def mount_page(app: FastAPI, console) -> None:
     """``/``, ``/web``, ``/viser/tab/<tab>/`` and its websocket, ``/api/console``."""
-    web = find_dir("HYDROARM_WEB", "web")
+    web = package_dir("HYDROARM_WEB", "web")
     page = viser_client_page()
 
     @app.get("/api/console", tags=["console"])
@@ -111,7 +113,8 @@ def mount_page(app: FastAPI, console) -> None:
     if web is None:
         @app.get("/", include_in_schema=False)
         def no_page() -> JSONResponse:
-            return JSONResponse({"detail": "web/ folder not found"}, status_code=404)
+            return JSONResponse({"detail": "the console page is not installed (hydroarm/web "
+                                           "missing from the package)"}, status_code=404)
         return
     app.mount("/web", StaticFiles(directory=web), name="web")
 
