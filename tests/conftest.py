@@ -131,7 +131,7 @@ class Stack:
 
     def __init__(self, robot: str, rate_hz: float = 200.0, console: bool = False,
                  lease_ttl_s: float = 120.0, controller_timeout_s: float = 1.0,
-                 sim: bool = True, take_lease: bool = True):
+                 sim: bool = True, take_lease: bool = True, connect: list[str] | None = None):
         import threading
         import time
 
@@ -146,7 +146,7 @@ class Stack:
         self.arm = load_robot(robot)
         self.rate_hz = rate_hz
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.config = bus.session_config(listen=[self.endpoint])
+        self.config = bus.session_config(listen=[self.endpoint], connect=connect)
         self.dashboard = Dashboard(self.arm, self.config, rate_hz=rate_hz,
                                    lease_ttl_s=lease_ttl_s,
                                    controller_timeout_s=controller_timeout_s).start()

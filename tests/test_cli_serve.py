@@ -90,7 +90,8 @@ def test_serve_starts_fast_and_stops_with_a_hold(console):
     assert f"console: http://127.0.0.1:{http}/?token={TOKEN}" in out and endpoint in out
     last = rec.joints[-1]
     assert last["mode"] == "hold" and max(map(abs, last["velocity"])) < 1e-9
-    assert ("hydroarm/hrm7/alive/dashboard", "SampleKind.DELETE") in rec.alive
+    assert any(k.startswith("hydroarm/hrm7/alive/dashboard/") and kind == "SampleKind.DELETE"
+               for k, kind in rec.alive)
     assert "stream stopped with a hold" in out
 
 

@@ -317,3 +317,36 @@ def test_the_console_says_when_the_stream_is_down(browser):
         ctx.close()
     finally:
         stack.close()
+
+
+def test_two_tabs_leave_a_clean_server_log(browser, stack, caplog, capfd):
+    """Two consoles open, one operating: every scene and GUI change is handed to viser's event
+    loop, so nothing races viser's message buffer (it raised 'deque mutated during iteration'
+    when the frame loop wrote from its own thread)."""
+    import logging
+
+    caplog.set_level(logging.WARNING)
+    small = {"width": 1000, "height": 700}  # two software-WebGL pages on two cores
+    ctx1, _pg1, frame1 = open_console(browser, stack, small)
+    ctx2, _pg2, frame2 = open_console(browser, stack, small)
+    try:
+        take_control(frame1)
+        frame1.get_by_role("button", name="Joints").click()
+        for value in (5.0, -5.0, 8.0):
+            set_slider(frame1, "q1 shoulder_yaw", value)
+            time.sleep(1.0)
+        frame2.get_by_text("Watching.").wait_for(timeout=10_000)
+        frames = stack.console.stats["frames"]
+        time.sleep(3.0)
+        assert stack.console.stats["frames"] > frames + 30  # the frame loop kept running
+    finally:
+        ctx1.close()
+        ctx2.close()
+        stack.wait(lambda: stack.console.operators.operator_tab is None, 10, "the operator")
+        stack.reset(release=True)
+    out, err = capfd.readouterr()
+    bad = [r.getMessage() for r in caplog.records
+           if r.name.startswith(("hydroarm.console", "viser", "asyncio")) and r.levelno >=
+           logging.ERROR]
+    assert not bad, bad
+    assert "deque mutated" not in out + err and "Traceback" not in out + err, (out + err)[-3000:]

@@ -220,7 +220,7 @@ def test_setpoints_liveliness_and_estop_through_the_router(site):
         seqs = [m["seq"] for m in observer.on("setpoint/joints")]
         assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
         states = observer.on("state")
-        assert states[-1]["source"] == "sim" and states[-1]["mode"] == "following"
+        assert states[-1]["source"].startswith("sim-") and states[-1]["mode"] == "following"
         # Through the router the sim follows the dashboard's stream: it reports the seq of a
         # setpoint the dashboard published.
         assert states[-1]["setpoint_seq"] in set(seqs)

@@ -146,10 +146,9 @@ def session_recording(tmp_path_factory):
         witness.session.put(key("estop"), estop_message("test"))
         wait_for(lambda: witness.on("setpoint/joints")[-1]["mode"] == "estop", 5, "e-stop")
         time.sleep(1.3)  # a latched e-stop is repeated once a second
-        assert stop(rec) == 0, (tmp / "session.log").read_text()
-        time.sleep(0.2)
         with witness.lock:
-            witness.frozen = True  # what it saw while the recorder listened, and a little more
+            witness.frozen = True  # what it saw while the recorder surely listened
+        assert stop(rec) == 0, (tmp / "session.log").read_text()
         yield {"file": out, "witness": witness, "moved": moved, "tmp": tmp,
                "recorder_log": (tmp / "session.log").read_text()}
     finally:

@@ -59,7 +59,8 @@ def check_stream(arm, joints: list[dict], actuators: list[dict], dt: float,
     assert np.all(np.abs(Xd) <= arm.actuator_max_speed * (1 + 1e-5))
     assert np.all(np.abs(Qd) <= arm.max_velocity * (1 + 1e-5))
     steps = np.abs(np.diff(X, axis=0)) / np.diff([m["seq"] for m in common])[:, None]
-    assert np.all(steps <= arm.actuator_max_speed * dt * (1 + 1e-5) + 1e-12)
+    same_epoch = np.diff([m["epoch"] for m in common]) == 0  # a re-sync may jump, to the arm
+    assert np.all(steps[same_epoch] <= arm.actuator_max_speed * dt * (1 + 1e-5) + 1e-12)
 
 
 def wait_settled(stack: Stack, timeout: float = 30.0) -> dict:

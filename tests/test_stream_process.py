@@ -88,7 +88,8 @@ def test_the_front_going_away_makes_the_stream_hold_and_end():
         assert abs(joints[-1]["position"][0] - q[0]) > 0.05  # it stopped, it did not finish
         v = np.array([m["velocity"][0] for m in joints])
         assert np.max(np.abs(np.diff(v))) < 1.05 * np.radians(90) * 0.01  # jerk-limited stop
-        assert ("hydroarm/hrm7/alive/dashboard", "SampleKind.DELETE") in rec.alive
+        assert any(k.startswith("hydroarm/hrm7/alive/dashboard/") and kind == "SampleKind.DELETE"
+               for k, kind in rec.alive)
     finally:
         for p in (front, sim):
             if p.poll() is None:
@@ -111,7 +112,9 @@ def test_the_stream_going_away_is_seen_by_the_controller_and_the_front():
         assert r.status_code == 409 and r.json()["code"] == "stream_down"
         r = stack.http.post("/api/estop")  # still published on Zenoh for the controller
         assert r.status_code == 200 and r.json()["stream_latched"] is False
-        wait(lambda: ("hydroarm/hrm7/alive/dashboard", "SampleKind.DELETE") in stack.rec.alive,
+        wait(lambda: any(
+            k.startswith("hydroarm/hrm7/alive/dashboard/") and kind == "SampleKind.DELETE"
+            for k, kind in stack.rec.alive),
              5, "the controller's view: the dashboard's token gone")
         wait(lambda: stack.rec.states and stack.rec.states[-1]["mode"] in ("holding", "estop"),
              5, "the simulated controller to hold")

@@ -91,7 +91,10 @@ function show(s) {
     $("estop").textContent = latched ? "E-STOP LATCHED" : "E-STOP";
   }
   let msg = "";
+  const others = (s.other_controllers || []).join(", ");
   if (!s.stream_alive) msg = `The setpoint stream is down (${s.stream_down}): nothing can be commanded.`;
+  else if (s.standby) msg = `Standby: dashboard ${s.active_dashboard} drives this robot; this one takes over when it is gone.`;
+  else if (!s.controller_online && others) msg = `Controller offline: a controller for ${others} is online; this dashboard drives ${s.robot}.`;
   else if (latched) msg = `E-stop latched (${s.estop.reason}, by ${s.estop.source}). Reset to release.`;
   else if (!s.controller_online) msg = "Controller offline: the arm holds.";
   $("banner").hidden = !msg;

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import logging
 import os
+import secrets
+import socket
 import threading
 import time
 import uuid
@@ -25,6 +27,7 @@ import zenoh
 
 from . import bus
 from .command import Code, Event, EventLog, Outcome, digest
+from .motion import Margins, actuator_bounds
 from .robot import Robot
 from .stream.client import StreamClient
 from .stream.protocol import StreamSettings, stream_zenoh_config
@@ -54,7 +57,7 @@ class Dashboard:
         self.arm = arm
         self.rate_hz = float(rate_hz)
         self.lease_ttl_s = float(lease_ttl_s)
-        self.name = name or f"dashboard-{os.getpid()}"
+        self.name = name or f"dashboard-{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(2)}"
         self._config = config
         cpu = default_stream_cpu() if stream_cpu == "auto" else stream_cpu
         self._settings = dict(
@@ -63,6 +66,8 @@ class Dashboard:
             scheduling=scheduling,
             log_level=log_level or logging.getLevelName(logging.getLogger().level))
         self.events = EventLog()
+        self._bounds = actuator_bounds(arm, Margins())  # those the stream's generator keeps
+        self._reachable_cache: tuple | None = None
         self.stream: StreamClient | None = None
         self.session: zenoh.Session | None = None
         self._target_reply: tuple[int, np.ndarray] | None = None  # (version, joints)
@@ -179,9 +184,13 @@ class Dashboard:
                     "stream_down": None if alive else self.stream.down_reason,
                     "setpoint": None, "feedback": None, "target": None, "lease": None}
         lease = {k: v for k, v in st["lease"].items() if k != "digest"}
+        target = dict(st["target"])
+        if self.arm.redundant:
+            target["elbow_reachable"] = self._reachable_elbows(st["target"])
         if lease["expires_in_s"] is not None:
             lease["expires_in_s"] = max(0.0, lease["expires_in_s"] - self.stream.status_age_s)
-        return {**{k: v for k, v in st.items() if k != "lease"}, "lease": lease,
+        return {**{k: v for k, v in st.items() if k not in ("lease", "target")},
+                "lease": lease, "target": target,
                 "controller_online": bool(alive and st["controller_online"]),
                 "stream_alive": alive, "stream_down": None if alive else
                 self.stream.down_reason, "status_age_s": self.stream.status_age_s}
@@ -297,18 +306,39 @@ class Dashboard:
             return self.refuse(kind, source, Code.BAD_INPUT, "elbow must be a finite number (m)")
         q_ref = self.target_joints()
         T = self.arm.fk(q_ref)
-        z_now = float(self.arm.elbow(q_ref))
-        intervals = self.arm.elbow_range(T, samples=241, include=(z_now, z4))
-        here = [iv for iv in intervals if iv[0] - 1e-9 <= z_now <= iv[1] + 1e-9]
-        if not here or not here[0][0] - 1e-9 <= z4 <= here[0][1] + 1e-9:
-            span = f"{z4:.4f} m; reachable from here: [{here[0][0]:.4f}, {here[0][1]:.4f}] m" \
+        here = self.elbow_interval(q_ref)
+        if here is None or not here[0] <= z4 <= here[1]:
+            span = f"{z4:.4f} m; reachable from here: [{here[0]:.4f}, {here[1]:.4f}] m" \
                 if here else f"{z4:.4f} m"
             return self.refuse(kind, source, Code.ELBOW_UNREACHABLE, span)
         end = self.arm.solve_near(T, q_ref, z4)
-        if not end.ok:
-            return self.refuse(kind, source, Code.ELBOW_UNREACHABLE, end.reason)
+        if not end.ok or not np.all(self._bounds[0] - 1e-9 <= self.arm.actuators(end.joints)) \
+                or not np.all(self.arm.actuators(end.joints) <= self._bounds[1] + 1e-9):
+            return self.refuse(kind, source, Code.ELBOW_UNREACHABLE,
+                               end.reason or "outside the generator's bounds")
         return self._sent(self._call("elbow", pose=T, elbow=z4, joints=end.joints, lease=lease,
-                                     source=source))
+                                     source=source, interval=here))
+
+    def _reachable_elbows(self, target: dict) -> list[float] | None:
+        """``elbow_interval`` of the target, cached per target (the snapshot is read often)."""
+        key = (target["version"], tuple(target["joints"]))
+        cached = self._reachable_cache
+        if cached is None or cached[0] != key:
+            iv = self.elbow_interval(np.asarray(target["joints"], dtype=float))
+            cached = self._reachable_cache = (key, None if iv is None else list(iv))
+        return cached[1]
+
+    def elbow_interval(self, q: np.ndarray) -> tuple[float, float] | None:
+        """hrm7: the elbow heights reachable from q with the tool held: the feasible z4
+        interval of q's branch that holds q's own z4, under the same bounds the motion
+        generator keeps (its margins), so what is reported here is what the stream flies."""
+        z_now = float(self.arm.elbow(q))
+        branch = self.arm.branch(q)
+        for lo, hi, b in self.arm.elbow_range(self.arm.fk(q), self._bounds, branches=True,
+                                              include=(z_now,)):
+            if b == branch and lo - 1e-9 <= z_now <= hi + 1e-9:
+                return lo, hi
+        return None
 
     def reset_estop(self, lease: str | None, source: str) -> Outcome:
         return self._call("reset_estop", lease=lease, source=source)

@@ -5,12 +5,19 @@ valve-controlled cylinder or rotary actuator (velocity feed-forward plus a first
 loop, speed-limited, with a small leakage drift), maps actuators back to joints, publishes
 ``state`` at its own rate, and declares ``alive/controller``. If setpoints stop for longer
 than its watchdog, or on e-stop, it holds: valves closed, only leakage moves the arm.
+
+One source: it follows the setpoints of one dashboard (their ``source``) and ignores any other
+until that one has been silent for the watchdog time or its ``alive/dashboard/<id>`` token is
+gone; an e-stop release is taken only from the dashboard it follows (anyone may latch one).
+This is the controller contract of the README.
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -59,7 +66,10 @@ class SimulatedController:
         self._x = arm.actuators(arm.home if q0 is None else q0)
         self._xd = np.zeros_like(self._x)
         self._cmd: tuple[np.ndarray, np.ndarray, int, float] | None = None  # x, v, seq, t
+        self._following: str | None = None  # the dashboard whose setpoints it follows
+        self._ignored: set[str] = set()
         self._estop = False
+        self.instance = f"sim-{socket.gethostname()}-{os.getpid()}-{time.time_ns() % 10**9}"
         self._seq = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -80,6 +90,8 @@ class SimulatedController:
         self._subs = [
             s.declare_subscriber(bus.key(robot, "setpoint/actuators"), self._on_setpoint),
             s.declare_subscriber(bus.key(robot, "estop"), self._on_estop),
+            s.liveliness().declare_subscriber(bus.key(robot, "alive/dashboard/**"),
+                                              self._on_dashboard_alive),
         ]
         self._token = s.liveliness().declare_token(bus.key(robot, "alive/controller"))
         self._thread = threading.Thread(target=self._run, name="hydroarm-sim", daemon=True)
@@ -119,18 +131,48 @@ class SimulatedController:
                     np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
                 raise ValueError("bad position/velocity arrays")
             seq = int(msg["seq"])
+            source = str(msg.get("source", ""))
         except (ValueError, KeyError, TypeError) as exc:
             log.warning("ignored a malformed setpoint: %s", exc)
             return
+        now = time.monotonic()
         with self._lock:  # Zenoh keeps one publisher's order: the latest arrival wins
-            self._cmd = (x, v, seq, time.monotonic())
+            cmd = self._cmd
+            silent = cmd is None or now - cmd[3] > self.settings.watchdog_s
+            if self._following is None or (source != self._following and silent):
+                if self._following != source:
+                    log.info("following the setpoints of %s", source or "(no source)")
+                self._following = source
+                self._ignored.discard(source)
+            if source != self._following:
+                if source not in self._ignored:
+                    self._ignored.add(source)
+                    log.warning("ignoring setpoints from %s: following %s", source,
+                                self._following)
+                return
+            self._cmd = (x, v, seq, now)
+
+    def _on_dashboard_alive(self, sample: zenoh.Sample) -> None:
+        """The dashboard it follows went away: free to follow another at once."""
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        gone = str(sample.key_expr).rsplit("/", 1)[-1].split("-", 1)[-1]
+        with self._lock:
+            if self._following is not None and self._following == gone:
+                log.info("the dashboard it followed (%s) is gone", gone)
+                self._following = None
+                self._cmd = None
 
     def _on_estop(self, sample: zenoh.Sample) -> None:
         try:
-            active = bool(bus.decode(sample.payload.to_bytes())["active"])
+            msg = bus.decode(sample.payload.to_bytes())
+            active = bool(msg["active"])
         except (ValueError, KeyError, TypeError):
             return
         with self._lock:
+            if not active and self._following is not None and (
+                    msg.get("source") != self._following):
+                return  # only the dashboard it follows releases it
             if active != self._estop:
                 log.warning("e-stop %s", "latched: holding" if active else "released")
             self._estop = active
@@ -157,7 +199,8 @@ class SimulatedController:
             mode = "estop" if estop else ("holding" if stale else "following")
             try:
                 self._state_pub.put(bus.encode_state(
-                    robot=arm.id, seq=self._seq, stamp_ns=bus.now_ns(), mode=mode, source="sim",
+                    robot=arm.id, seq=self._seq, stamp_ns=bus.now_ns(), mode=mode,
+                    source=self.instance, following=self._following,
                     joint_names=arm.joint_names, joints=q, joint_velocity=qd,
                     actuator_names=arm.actuator_names, actuators=self._x,
                     actuator_velocity=self._xd, setpoint_seq=None if cmd is None else cmd[2]))
@@ -173,7 +216,6 @@ class SimulatedController:
 
 def _sim_main(conn, robot: str, config_json: str, settings: SimSettings, log_level: str) -> None:
     """The simulator in a process of its own, until the parent closes the pipe (or dies)."""
-    import os
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops it, after the dashboard

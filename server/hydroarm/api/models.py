@@ -158,21 +158,30 @@ def pose_dict(T: np.ndarray) -> dict:
             "zyz": matrix_to_zyz(T[:3, :3]).tolist(), "matrix": T.tolist()}
 
 
+#: How positions of continuous joints are published (here, in setpoints and in state).
+CONTINUOUS_CONVENTION = ("continuous joints (and their actuators) turn without end: their "
+                         "position is unbounded (multi-turn, 2*pi rad per turn at the joint), "
+                         "never wrapped, and they have no limits (null)")
+
+
 def robot_dict(arm: Robot) -> dict:
     units, _ = actuator_units(arm.actuator_kinds)
     actuators = []
     for i, name in enumerate(arm.actuator_names):
+        continuous = bool(arm.continuous[arm.actuator_joints[i]]) and \
+            arm.actuator_kinds[i] == "rotary"
         actuators.append({
             "name": name, "kind": arm.actuator_kinds[i], "joint": arm.actuator_joints[i],
-            "unit": units[i], "limits": arm.actuator_limits[i].tolist(),
-            "max_speed": float(arm.actuator_max_speed[i]),
-            "continuous": bool(arm.continuous[arm.actuator_joints[i]]) and
-            arm.actuator_kinds[i] == "rotary",
+            "unit": units[i], "limits": None if continuous else arm.actuator_limits[i].tolist(),
+            "max_speed": float(arm.actuator_max_speed[i]), "continuous": continuous,
         })
+    limits = [None if c else lim for c, lim in zip(arm.continuous.tolist(),
+                                                   arm.joint_limits.tolist(), strict=True)]
     out: dict[str, Any] = {
         "id": arm.id, "name": arm.name, "dof": arm.dof, "convention": arm.convention,
-        "joint_names": list(arm.joint_names), "joint_limits": arm.joint_limits.tolist(),
-        "continuous": arm.continuous.tolist(), "home": arm.home.tolist(),
+        "joint_names": list(arm.joint_names), "joint_limits": limits,
+        "continuous": arm.continuous.tolist(), "continuous_convention": CONTINUOUS_CONVENTION,
+        "home": arm.home.tolist(),
         "max_velocity": arm.max_velocity.tolist(),
         "max_acceleration": arm.max_acceleration.tolist(), "max_jerk": arm.max_jerk.tolist(),
         "dh": arm.dh.tolist(), "tool": arm.tool.tolist(), "actuators": actuators,

@@ -5,7 +5,7 @@ Keys, all under ``hydroarm/<robot>/``:
 * ``setpoint/joints``, ``setpoint/actuators``: every motion tick, same ``seq`` and ``stamp_ns``.
 * ``state``: the controller's measured joints and actuators.
 * ``estop``: e-stop raised or released (latched state, published on change and once a second).
-* ``alive/dashboard``, ``alive/controller``: liveliness tokens.
+* ``alive/dashboard/<start>-<name>``, ``alive/controller``: liveliness tokens.
 
 Payloads are JSON objects described by the JSON Schema files in ``hydroarm/schemas/``.
 """

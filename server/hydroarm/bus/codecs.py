@@ -28,17 +28,35 @@ def _floats(values: np.ndarray) -> list[float]:
     return [float(v) for v in values]
 
 
+def _setpoint_extras(source: str | None, continuous, actuator_kinds) -> dict[str, Any]:
+    extra: dict[str, Any] = {}
+    if actuator_kinds is not None:
+        extra["actuator_kinds"] = list(actuator_kinds)
+    if continuous is not None and any(continuous):
+        extra["continuous"] = [bool(c) for c in continuous]
+    if source is not None:
+        extra["source"] = source
+    return extra
+
+
 def encode_setpoint(*, robot: str, seq: int, stamp_ns: int, kind: str, mode: str,
                     names: tuple[str, ...], position: np.ndarray, velocity: np.ndarray,
-                    units: list[str], actuator_kinds: tuple[str, ...] | None = None) -> bytes:
-    """One ``setpoint/joints`` or ``setpoint/actuators`` message."""
+                    units: list[str], actuator_kinds: tuple[str, ...] | None = None,
+                    source: str | None = None, continuous=None, epoch: int = 0) -> bytes:
+    """One ``setpoint/joints`` or ``setpoint/actuators`` message.
+
+    ``source`` names the dashboard that publishes it (a controller follows one);
+    ``continuous`` flags the entries that turn without end (their position is not wrapped:
+    it counts turns, and the limits do not apply to it); ``epoch`` counts the stream's
+    re-syncs to the controller's measured state (between two epochs the setpoint may jump: to
+    where the arm is; within one it never does).
+    """
     msg: dict[str, Any] = {
         "schema": SCHEMA_VERSION, "robot": robot, "seq": seq, "stamp_ns": stamp_ns,
-        "kind": kind, "mode": mode, "names": list(names),
+        "kind": kind, "mode": mode, "epoch": int(epoch), "names": list(names),
         "position": _floats(position), "velocity": _floats(velocity), "units": units,
+        **_setpoint_extras(source, continuous, actuator_kinds),
     }
-    if actuator_kinds is not None:
-        msg["actuator_kinds"] = list(actuator_kinds)
     return json.dumps(msg, separators=(",", ":")).encode()
 
 
@@ -50,38 +68,40 @@ class SetpointTemplate:
     itself costs one string format. The result equals ``encode_setpoint``'s.
     """
 
-    def __init__(self, robot: str, kind: str, names, units, actuator_kinds=None):
+    def __init__(self, robot: str, kind: str, names, units, actuator_kinds=None,
+                 source: str | None = None, continuous=None):
         def js(v) -> str:
             return json.dumps(v, separators=(",", ":")).replace("%", "%%")
 
         self._head = (f'{{"schema":{SCHEMA_VERSION},"robot":{js(robot)},"seq":%d,'
                       f'"stamp_ns":%d,"kind":{js(kind)},"mode":')
         tail = f',"units":{js(list(units))}'
-        if actuator_kinds is not None:
-            tail += f',"actuator_kinds":{js(list(actuator_kinds))}'
+        for k, v in _setpoint_extras(source, continuous, actuator_kinds).items():
+            tail += f',{js(k)}:{js(v)}'
         self._names = f',"names":{js(list(names))},"position":'
         self._tail = tail + "}"
 
-    def fill(self, mode: str, position: np.ndarray, velocity: np.ndarray) -> str:
-        return "".join((self._head, json.dumps(mode), self._names,
+    def fill(self, mode: str, position: np.ndarray, velocity: np.ndarray,
+             epoch: int = 0) -> str:
+        return "".join((self._head, json.dumps(mode), ',"epoch":', str(int(epoch)), self._names,
                         json.dumps(_floats(position), separators=(",", ":")), ',"velocity":',
                         json.dumps(_floats(velocity), separators=(",", ":")), self._tail))
 
 
-def setpoint_template(*, robot: str, kind: str, names, units,
-                      actuator_kinds=None) -> SetpointTemplate:
+def setpoint_template(*, robot: str, kind: str, names, units, actuator_kinds=None,
+                      source: str | None = None, continuous=None) -> SetpointTemplate:
     """The template of one robot's ``setpoint/joints`` or ``setpoint/actuators`` messages."""
-    return SetpointTemplate(robot, kind, names, units, actuator_kinds)
+    return SetpointTemplate(robot, kind, names, units, actuator_kinds, source, continuous)
 
 
 def encode_state(*, robot: str, seq: int, stamp_ns: int, mode: str, source: str,
                  joint_names, joints: np.ndarray, joint_velocity: np.ndarray,
                  actuator_names, actuators: np.ndarray, actuator_velocity: np.ndarray,
-                 setpoint_seq: int | None) -> bytes:
-    """One ``state`` message from a controller."""
+                 setpoint_seq: int | None, following: str | None = None) -> bytes:
+    """One ``state`` message from a controller (``source``: its instance id)."""
     return json.dumps({
         "schema": SCHEMA_VERSION, "robot": robot, "seq": seq, "stamp_ns": stamp_ns,
-        "mode": mode, "source": source, "setpoint_seq": setpoint_seq,
+        "mode": mode, "source": source, "following": following, "setpoint_seq": setpoint_seq,
         "joints": {"names": list(joint_names), "position": _floats(joints),
                    "velocity": _floats(joint_velocity)},
         "actuators": {"names": list(actuator_names), "position": _floats(actuators),

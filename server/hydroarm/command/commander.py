@@ -72,6 +72,7 @@ class ControllerLink:
     feedback: dict | None = None
     feedback_t: float = -math.inf
     needs_resync: bool = True
+    source: str | None = None  # the controller instance the feedback comes from
 
 
 @dataclass
@@ -98,6 +99,7 @@ class Commander:
         self.pending_events: list[Event] = []
         self.estop_changed = False  # the shell publishes the latch when set, then clears it
         self._presses: list[str] = []  # ids of recent e-stop presses (one press, two paths)
+        self.epoch = 0  # counts re-syncs to the measured state (a setpoint jump to the arm)
 
     # -- events ----------------------------------------------------------------------------
     def _record(self, kind: str, source: str, outcome: Outcome, **detail) -> Outcome:
@@ -209,7 +211,7 @@ class Commander:
             elbow=self._elbow_of(aimed), version=self.tracker.version))
 
     def elbow(self, T, z4: float, q_end, lease: str | None, source: str,
-              now: float) -> Outcome:
+              now: float, interval: tuple[float, float] | None = None) -> Outcome:
         """Elbow to z4 with the tool held at T (q_end: the IK solution there, from the front)."""
         refusal = self._may_move(lease, now)
         if refusal is None and not self.arm.redundant:
@@ -219,7 +221,7 @@ class Commander:
             if not (math.isfinite(z4) and q_end.shape == (self.arm.dof,)
                     and np.all(np.isfinite(q_end)) and self.arm.within_limits(q_end)):
                 refusal = Outcome.refused(Code.BAD_INPUT, "elbow end outside the limits")
-            elif not self.tracker.elbow(np.asarray(T, dtype=float), float(z4), q_end):
+            elif not self.tracker.elbow(np.asarray(T, dtype=float), float(z4), q_end, interval):
                 refusal = Outcome.refused(Code.BUSY)
         if refusal is not None:
             return self._record("elbow", source, refusal, elbow=z4)
@@ -230,6 +232,8 @@ class Commander:
     def reset_estop(self, lease: str | None, source: str, now: float) -> Outcome:
         """Release a latched e-stop (needs the lease); the arm then holds where it is."""
         self._expire(now)
+        if self.standby:
+            return self._record("estop.reset", source, Outcome.refused(Code.STANDBY))
         code = self.lease.check(lease, now)
         if code is not Code.OK:
             return self._record("estop.reset", source, self._lease_refusal(code))
@@ -271,6 +275,37 @@ class Commander:
         self.tracker.hold()
         return self._record("hold", source, Outcome(Code.OK, reason))
 
+    # -- one robot, one stream ---------------------------------------------------------------
+    def set_standby(self, standby: bool, active: str | None) -> None:
+        """Another (older) dashboard drives this robot: stand by, command nothing, until it is
+        gone; then take over from where the arm really is (a resync, like a controller's
+        return)."""
+        if standby == self.standby:
+            return
+        self.standby = standby
+        if standby:
+            self.tracker.hold()
+            self._record("standby", "stream", Outcome(
+                Code.STANDBY, f"dashboard {active} drives this robot: standing by"))
+        else:
+            link = self.controller
+            if link.online and link.feedback is not None and not self.estop_latch.active:
+                self._resync()
+            else:
+                link.needs_resync = True
+            self._record("standby", "stream", Outcome(
+                Code.OK, "no older dashboard any more: this one drives the robot"))
+
+    def mirror_estop(self, active: bool, reason: str, source: str, now_ns: int) -> None:
+        """In standby: the active dashboard's latch is the latch (one shared state)."""
+        if active:
+            self.estop(reason, source, now_ns, record_repeat=False)
+        elif self.estop_latch.active:
+            self.tracker.release()
+            self.estop_latch = EstopLatch()
+            self._record("estop.reset", source, Outcome(
+                Code.OK, "released by the active dashboard"))
+
     # -- the controller ---------------------------------------------------------------------
     def on_controller_token(self, alive: bool, now: float) -> None:
         link = self.controller
@@ -278,13 +313,20 @@ class Commander:
         if not alive:
             link.feedback = None  # its feedback dies with it
             link.feedback_t = -math.inf
+            link.source = None
             if link.online:
                 self._set_online(False, "its liveliness token went away")
 
     def on_controller_state(self, msg: dict, now: float) -> None:
         link = self.controller
+        source = str(msg.get("source", ""))
+        if link.online and link.source is not None and source != link.source:
+            # Another controller instance answers (a restart faster than its token's DELETE):
+            # what the old one measured is not where this arm is. Start again from its state.
+            self._set_online(False, f"controller {link.source} replaced by {source}")
         link.feedback = msg
         link.feedback_t = now
+        link.source = source
         if link.token and not link.online:
             self._set_online(True)
 
@@ -292,7 +334,7 @@ class Commander:
         link = self.controller
         link.online = online
         if online:
-            if link.needs_resync and not self.estop_latch.active:
+            if link.needs_resync and not self.estop_latch.active and not self.standby:
                 self._resync()
             link.needs_resync = False
             self._record("controller", "stream", Outcome(Code.OK, "controller online"))
@@ -309,6 +351,7 @@ class Commander:
         if not self.arm.within_limits(q):
             q = self.arm.joints_from_actuators(np.clip(self.arm.actuators(q), gen.lo, gen.hi))
         self.tracker.reset(q)
+        self.epoch += 1
 
     # -- the tick ---------------------------------------------------------------------------
     def tick(self, now: float):

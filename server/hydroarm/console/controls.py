@@ -30,6 +30,11 @@ def feasibility_strip(lo: float, hi: float, intervals: list[tuple[float, float]]
     return img
 
 
+def wrap_angle(a: float) -> float:
+    """An angle into (-pi, pi]."""
+    return float(np.pi - (np.pi - a) % (2 * np.pi))
+
+
 def set_quietly(handle, value) -> None:
     """Set a GUI value only if it differs (setting one fires its on_update, client None)."""
     if abs(float(handle.value) - float(value)) > 1e-9:
@@ -115,8 +120,14 @@ class Controls:
         estop = "**E-STOP LATCHED**" if st["estop"]["active"] else "clear"
         if not snap.get("stream_alive", True):
             ctrl = "**STREAM DOWN**"
+        elif st.get("standby"):
+            ctrl = f"**STANDBY** ({st.get('active_dashboard')} drives this robot)"
         else:
             ctrl = "online" if st["controller_online"] else "**OFFLINE**"
+            others = st.get("other_controllers") or []
+            if not st["controller_online"] and others:
+                ctrl += (f" (a controller for {', '.join(others)} is online; this dashboard "
+                         f"drives {self.arm.id})")
         holder = (st.get("lease") or {}).get("holder")
         text = (f"**{self.arm.id}** · controller {ctrl} · mode **{st['mode']}** · stream "
                 f"{st.get('measured_rate_hz', 0):.0f}/{st.get('rate_hz', 0):.0f} Hz · "
@@ -125,8 +136,11 @@ class Controls:
             self.status_md.content = self._status_text = text
 
     def show_inputs(self, q_target: np.ndarray, jogs_enabled: bool) -> None:
-        """Sliders show the current target (reverting anything refused)."""
-        for s, v in zip(self.jogs, q_target, strict=True):
+        """Sliders show the current target (reverting anything refused); a continuous joint's
+        slider shows its angle within a turn (its position counts turns: see /api/robot)."""
+        for j, (s, v) in enumerate(zip(self.jogs, q_target, strict=True)):
+            if self.arm.continuous[j]:
+                v = wrap_angle(v)
             set_quietly(s, float(np.clip(round(float(v / DEG), 2), s.min, s.max)))
             if s.disabled == jogs_enabled:
                 s.disabled = not jogs_enabled
@@ -139,12 +153,22 @@ class Controls:
         lo, hi = arm.actuator_limits.T
         rows = []
         for i, bar in enumerate(self.bars):
-            if np.isfinite(lo[i]) and np.isfinite(hi[i]) and hi[i] > lo[i]:
-                value = float(np.clip((x_cmd[i] - lo[i]) / (hi[i] - lo[i]) * 100, 0, 100))
-                if abs(bar.value - value) > 0.05:
-                    bar.value = value
             rotary = arm.actuator_kinds[i] == "rotary"
+            continuous = rotary and bool(arm.continuous[arm.actuator_joints[i]])
+            if continuous:  # the bar shows the angle within a turn
+                value = (wrap_angle(x_cmd[i]) + np.pi) / (2 * np.pi) * 100
+            elif np.isfinite(lo[i]) and np.isfinite(hi[i]) and hi[i] > lo[i]:
+                value = float(np.clip((x_cmd[i] - lo[i]) / (hi[i] - lo[i]) * 100, 0, 100))
+            else:
+                value = bar.value
+            if abs(bar.value - value) > 0.05:
+                bar.value = float(value)
             val = f"{x_cmd[i] / DEG:.1f}°" if rotary else f"{x_cmd[i] * 1000:.1f} mm"
+            if continuous:
+                turns = x_cmd[i] / (2 * np.pi)
+                val = f"{wrap_angle(x_cmd[i]) / DEG:.1f}° ({turns:+.2f} turns)"
+                rows.append(f"| {arm.actuator_names[i]} | {val} | continuous |")
+                continue
             lim = (f"[{lo[i] / DEG:.0f}, {hi[i] / DEG:.0f}]°" if rotary
                    else f"[0, {hi[i] * 1000:.0f}] mm")
             rows.append(f"| {arm.actuator_names[i]} | {val} | {lim} |")

@@ -19,12 +19,17 @@ class ElbowMove:
     """
 
     def __init__(self, gen: MotionGenerator, T: np.ndarray, q_start: np.ndarray,
-                 z_target: float):
+                 z_target: float, interval: tuple[float, float] | None = None):
         self.gen = gen
         self.arm = gen.arm
         self.T = np.asarray(T, dtype=float)
         self.q = np.asarray(q_start, dtype=float)
         self.z_target = float(z_target)
+        # The feasible z4 interval of this branch under the generator's bounds (from
+        # Robot.elbow_range with actuator_bounds): differences never step outside it, so a
+        # target next to an end is flown, not refused by a sample beyond the end.
+        self.interval = (-np.inf, np.inf) if interval is None else (float(interval[0]),
+                                                                    float(interval[1]))
         self._otg = Ruckig(1, gen.dt)
         self._inp = InputParameter(1)
         self._out = OutputParameter(1)
@@ -38,10 +43,12 @@ class ElbowMove:
         self._refresh = max(1, round(0.02 / gen.dt))  # path look-ahead every 20 ms
         self._sens_ahead = np.zeros(gen.n)
 
-    def retarget(self, z_target: float) -> None:
+    def retarget(self, z_target: float, interval: tuple[float, float] | None = None) -> None:
         """Aim at a new elbow height without stopping: the profile continues from its
         current z4, speed and acceleration (a dragged slider sends a stream of these)."""
         self.z_target = float(z_target)
+        if interval is not None:
+            self.interval = (float(interval[0]), float(interval[1]))
         self._inp.control_interface = ControlInterface.Position
         self._inp.target_position = [self.z_target]
         self.stopping = False
@@ -58,15 +65,20 @@ class ElbowMove:
         self.stopping = True
 
     def _sensitivity(self, z: float) -> np.ndarray:
-        """|dx/dz4| by central differences along the manifold (actuator units per m)."""
+        """|dx/dz4| by differences along the manifold (actuator units per m): central inside
+        the interval, one-sided within h of an end."""
         h = 1e-4
+        lo, hi = self.interval
+        a, b = max(z - h, lo), min(z + h, hi)
+        if b - a < 1e-7:  # an interval of a point: nothing to move along
+            return np.zeros(self.gen.n)
         sols = []
-        for zz in (z - h, z + h):
+        for zz in (a, b):
             c = self.arm.solve_near(self.T, self.q, zz)
             if not c.ok:
                 return np.full(self.gen.n, np.nan)
             sols.append(self.arm.actuators(c.joints))
-        return np.abs(sols[1] - sols[0]) / (2 * h)
+        return np.abs(sols[1] - sols[0]) / (b - a)
 
     def _path_sensitivity(self, z: float) -> np.ndarray:
         """The largest |dx/dz4| between here and the target: the speed must suit the worst

@@ -36,6 +36,7 @@ class Tracker:
         self.last: Setpoint | None = None
         self._target = self.gen.joints.copy()
         self.stopped_reason: str | None = None  # why the last elbow move ended early, if it did
+        self.elbow_aborts = 0  # elbow moves that could not go on along the manifold
         self.version = 0  # counts commands: a reader can tell which target is newer
         self._quiet = False  # at rest and nothing commanded since: the next tick is the same
 
@@ -69,8 +70,10 @@ class Tracker:
         self._target = self.gen.set_target(q)
         return self._target
 
-    def elbow(self, T: np.ndarray, z4: float, q_end: np.ndarray) -> bool:
-        """Move the elbow to z4 with the tool held at T; ``q_end`` is the IK solution there.
+    def elbow(self, T: np.ndarray, z4: float, q_end: np.ndarray,
+              interval: tuple[float, float] | None = None) -> bool:
+        """Move the elbow to z4 with the tool held at T; ``q_end`` is the IK solution there,
+        ``interval`` the feasible z4 interval of the branch (under the generator's bounds).
 
         Starts a self-motion path if the arm is at rest at T, or re-aims the running one if it
         holds the same T. False (nothing changes) otherwise: the caller refuses the command.
@@ -79,9 +82,9 @@ class Tracker:
         T = np.asarray(T, dtype=float)
         move = self.elbow_move
         if move is not None and np.abs(move.T - T).max() < SAME_POSE:
-            move.retarget(z4)
+            move.retarget(z4, interval)
         elif self.at_rest and np.abs(self.arm.fk(self.gen.joints) - T).max() < 1e-6:
-            self.elbow_move = ElbowMove(self.gen, T, self.gen.joints, z4)
+            self.elbow_move = ElbowMove(self.gen, T, self.gen.joints, z4, interval)
         else:
             return False
         self._target = np.asarray(q_end, dtype=float).copy()
@@ -138,17 +141,20 @@ class Tracker:
             try:
                 sp = self.gen.follow(move.step())
             except ValueError as exc:
-                # Stop on the manifold (a braking stop in actuator space would move the tool).
-                log.warning("elbow move stopped: %s", exc)
+                # The manifold can't be followed further (should not happen: the interval the
+                # front checked is the generator's). Brake jerk-limited in actuator space: the
+                # tool may leave its pose by a fraction of a mm, the speed never steps to zero.
+                log.error("elbow move stopped off its path: %s", exc)
                 self.stopped_reason = str(exc)
-                move.done = True
-                sp = None
-            if move.done:
+                self.elbow_aborts += 1
+                self.elbow_move = None
+                self.gen.hold()
+                sp = self.gen.step()
+                move = None
+            if move is not None and move.done:
                 self.elbow_move = None
                 self.gen.reset(move.q)  # at rest where the path ended (residual speed ~1e-6)
                 self._target = self.gen.set_target(move.q)
-                if sp is None:
-                    sp = self.gen.step()
         self.last = sp
         self._quiet = sp.at_target and self.elbow_move is None and not sp.clamped
         return sp

@@ -119,20 +119,85 @@ class StreamNode:
         self._pub_events = s.declare_publisher(bus.key(robot, "events"),
                                                encoding=zenoh.Encoding.APPLICATION_JSON,
                                                congestion_control=zenoh.CongestionControl.BLOCK)
+        # One robot, one stream: dashboards are ordered by start time (the token's key); the
+        # oldest drives, the others stand by until it is gone.
+        self.token_id = f"{time.time_ns():019d}-{self.name}"
+        self._dashboards: set[str] = set()
+        self._other_controllers: set[str] = set()
+        self._elect(self._existing_dashboards())
         self._subs = [
             s.declare_subscriber(bus.key(robot, "state"), self._on_state),
             s.declare_subscriber(bus.key(robot, "estop"), self._on_estop),
             s.liveliness().declare_subscriber(bus.key(robot, "alive/controller"),
                                               self._on_controller_alive, history=True),
+            s.liveliness().declare_subscriber(bus.key(robot, "alive/dashboard/**"),
+                                              self._on_dashboard_alive, history=True),
+            s.liveliness().declare_subscriber(f"{bus.PREFIX}/*/alive/controller",
+                                              self._on_any_controller, history=True),
         ]
-        self._token = s.liveliness().declare_token(bus.key(robot, "alive/dashboard"))
+        self._token = s.liveliness().declare_token(
+            bus.key(robot, f"alive/dashboard/{self.token_id}"))
         pos_units, _ = bus.actuator_units(arm.actuator_kinds)
+        act_continuous = [bool(arm.continuous[j]) and k == "rotary"
+                          for k, j in zip(arm.actuator_kinds, arm.actuator_joints, strict=True)]
         self._templates = (
             bus.setpoint_template(robot=robot, kind="joints", names=arm.joint_names,
-                                  units=["rad"] * arm.dof),
+                                  units=["rad"] * arm.dof, source=self.name,
+                                  continuous=arm.continuous),
             bus.setpoint_template(robot=robot, kind="actuators", names=arm.actuator_names,
-                                  units=pos_units, actuator_kinds=arm.actuator_kinds),
+                                  units=pos_units, actuator_kinds=arm.actuator_kinds,
+                                  source=self.name, continuous=act_continuous),
         )
+
+    # -- one robot, one stream -------------------------------------------------------------
+    def _existing_dashboards(self) -> set[str]:
+        """Dashboards already up for this robot (asked once before the first tick, so a second
+        dashboard never publishes a single setpoint before it knows it must stand by)."""
+        found = set()
+        try:
+            for reply in self.session.liveliness().get(
+                    bus.key(self.arm.id, "alive/dashboard/**"), timeout=0.5):
+                if reply.ok is not None:
+                    found.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        except zenoh.ZError as exc:
+            log.warning("could not ask for other dashboards: %s", exc)
+        return found
+
+    def _elect(self, others: set[str]) -> None:
+        self._dashboards = {d for d in others if d != self.token_id}
+        older = sorted(d for d in self._dashboards if d < self.token_id)
+        active = older[0].split("-", 1)[1] if older else None
+        if older and not self.commander.standby:
+            log.warning("dashboard %s already drives %s: this one (%s) stands by until it is "
+                        "gone", active, self.arm.id, self.name)
+        self.commander.set_standby(bool(older), active)
+        self.active_dashboard = active or self.name
+
+    def _on_dashboard_alive(self, sample: zenoh.Sample) -> None:
+        token = str(sample.key_expr).rsplit("/", 1)[-1]
+        if token == self.token_id:
+            return
+        with self.lock:
+            others = set(self._dashboards)
+            if sample.kind == zenoh.SampleKind.PUT:
+                others.add(token)
+            else:
+                others.discard(token)
+            self._elect(others)
+
+    def _on_any_controller(self, sample: zenoh.Sample) -> None:
+        """Controllers of other robots on this network: said when ours is missing."""
+        robot = str(sample.key_expr).split("/")[1]
+        if robot == self.arm.id:
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                if robot not in self._other_controllers:
+                    log.warning("a controller for %s is online on this network; this dashboard "
+                                "drives %s", robot, self.arm.id)
+                self._other_controllers.add(robot)
+            else:
+                self._other_controllers.discard(robot)
 
     # -- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
     def _on_state(self, sample: zenoh.Sample) -> None:
@@ -158,9 +223,15 @@ class StreamNode:
             msg = bus.decode(sample.payload.to_bytes())
         except ValueError:
             return
+        source = str(msg.get("source", "?"))[:200]
+        if self.commander.standby and source == self.active_dashboard:
+            with self.lock:  # the active dashboard's latch is the latch: no flapping
+                self.commander.mirror_estop(msg.get("active") is True,
+                                            str(msg.get("reason", ""))[:200], source,
+                                            bus.now_ns())
+            return
         if msg.get("active") is True and msg.get("source") != self.name:
             relayed = msg.get("dashboard") is not None  # a press our front (or another) relays
-            source = str(msg.get("source", "?"))[:200]
             with self.lock:
                 self.commander.estop(str(msg.get("reason", "remote e-stop"))[:200],
                                      source if relayed else f"zenoh {source}", bus.now_ns(),
@@ -203,7 +274,7 @@ class StreamNode:
                                       kw.get("kind", "target"))
             elif op == "elbow":
                 out = c.elbow(kw["pose"], kw["elbow"], kw["joints"], kw.get("lease"),
-                              kw["source"], now)
+                              kw["source"], now, kw.get("interval"))
             elif op == "hold":
                 out = c.hold(kw.get("reason", "hold requested"), kw["source"])
             elif op == "estop":
@@ -253,8 +324,11 @@ class StreamNode:
         info = c.lease.info(now)
         target = self.tracker.target
         return {
-            "robot": arm.id, "name": self.name, "controller_online": c.controller.online,
+            "robot": arm.id, "name": self.name, "epoch": c.epoch,
+            "controller_online": c.controller.online,
             "estop": c.estop_latch.to_dict(), "mode": c.mode, "standby": c.standby,
+            "active_dashboard": self.active_dashboard,
+            "other_controllers": sorted(self._other_controllers),
             "rate_hz": self.rate_hz, "measured_rate_hz": rate,
             "lease": {**info.to_dict(), "digest": info.digest},
             "target": {"joints": target.tolist(), "version": self.tracker.version,
@@ -263,6 +337,7 @@ class StreamNode:
             "setpoint": setpoint, "feedback": c.controller.feedback,
             "stream": {**self.stats, "refused": c.stats.refused, "accepted": c.stats.accepted,
                        "lease_lapses": c.stats.lease_lapses, "scheduling": self.scheduling,
+                       "elbow_aborts": self.tracker.elbow_aborts,
                        "pid": _pid()},
         }
 
@@ -276,12 +351,13 @@ class StreamNode:
 
     def _encode(self, sp: Setpoint) -> tuple[str, str]:
         cached = self._encoded
-        if cached is not None and cached[0] is sp:  # at rest the tracker returns the same one
+        epoch = self.commander.epoch
+        if cached is not None and cached[0] is sp and cached[3] == epoch:  # at rest: the same
             return cached[1], cached[2]
         tj, ta = self._templates
-        j = tj.fill(sp.mode, sp.joints, sp.joint_velocity)
-        a = ta.fill(sp.mode, sp.actuators, sp.actuator_velocity)
-        self._encoded = (sp, j, a)
+        j = tj.fill(sp.mode, sp.joints, sp.joint_velocity, epoch)
+        a = ta.fill(sp.mode, sp.actuators, sp.actuator_velocity, epoch)
+        self._encoded = (sp, j, a, epoch)
         return j, a
 
     def _publish_events(self, events) -> None:
@@ -336,8 +412,10 @@ class StreamNode:
             _sleep_until(deadline)
             stamp = bus.now_ns()
             seq = tick + 1
-            self._pub_joints.put(j % (seq, stamp))
-            self._pub_actuators.put(a % (seq, stamp))
+            standby = self.commander.standby
+            if not standby:  # one robot, one stream: a standing-by dashboard publishes nothing
+                self._pub_joints.put(j % (seq, stamp))
+                self._pub_actuators.put(a % (seq, stamp))
             t_pub = time.perf_counter()
             late = t_pub - deadline
             st = self.stats
@@ -355,7 +433,7 @@ class StreamNode:
             if events:
                 self._publish_events(events)
             latched = self.commander.estop_latch.active
-            if estop_changed or (latched and now - last_estop_pub > 1.0):
+            if not standby and (estop_changed or (latched and now - last_estop_pub > 1.0)):
                 self._publish_estop()
                 last_estop_pub = now
             if tick % self._status_every == 0:
