@@ -358,3 +358,67 @@ def test_start_recorder_process_records_and_finishes(tmp_path):
     recording = read_recording(out)
     assert recording.complete
     assert [m["source"] for m in recording.on(key("estop"))] == ["child-test"] * 5
+
+
+def test_serve_records_and_a_replay_flies_through_the_dashboard_with_the_lease(tmp_path):
+    """`serve --record`: the session is in the file; `replay --to-dashboard`: the recording is
+    flown through a dashboard's own authority (lease, limits), never around it."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    http = free_port()
+    out = tmp_path / "served.mcap"
+    serve = spawn(tmp_path / "serve.log", "serve", "--robot", ROBOT, "--no-console",
+                  "--port", str(http), "--zenoh-listen", endpoint, "--record", str(out))
+    base = f"http://127.0.0.1:{http}"
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    try:
+        wait_for(lambda: "recording to" in (tmp_path / "serve.log").read_text() and
+                 _healthy(base), 30, "serve with its recorder")
+        lease = httpx.post(f"{base}/api/control", headers=auth, json={}).json()["lease"]
+        q = np.array(httpx.get(f"{base}/api/robot", headers=auth).json()["home"])
+        q[0] += 0.2
+        r = httpx.post(f"{base}/api/target", json={"joints": q.tolist()},
+                       headers={**auth, "X-Hydroarm-Lease": lease})
+        assert r.status_code == 200, r.text
+        time.sleep(2.0)
+        httpx.delete(f"{base}/api/control", headers={**auth, "X-Hydroarm-Lease": lease})
+    finally:
+        assert stop(serve) == 0, (tmp_path / "serve.log").read_text()
+    recording = read_recording(out)
+    assert recording.complete
+    joints = recording.on(key("setpoint/joints"))
+    assert len(joints) > 150 and max(m["position"][0] for m in joints) > 0.15
+    assert recording.on(key("events"))  # the audit trail is in it too
+    # replay it into a fresh dashboard: through its lease, its limits, its stream
+    http2 = free_port()
+    serve2 = spawn(tmp_path / "serve2.log", "serve", "--robot", ROBOT, "--no-console",
+                   "--port", str(http2), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}")
+    base2 = f"http://127.0.0.1:{http2}"
+    try:
+        wait_for(lambda: _healthy(base2), 30, "the second dashboard")
+        res = subprocess.run([EXE, "replay", str(out), "--to-dashboard", base2, "--speed", "2"],
+                             capture_output=True, text=True, timeout=120,
+                             env={**os.environ, "HYDROARM_TOKEN": TOKEN})
+        assert res.returncode == 0, res.stdout + res.stderr
+        summary = json.loads(res.stdout.strip().splitlines()[-1])
+        assert summary["targets_sent"] > 10 and summary["refused"] is None
+        events = httpx.get(f"{base2}/api/events", headers=auth,
+                           params={"kind": "lease"}).json()["events"]
+        assert any("replay served.mcap" in e["message"] for e in events)
+        wait_for(lambda: abs(httpx.get(f"{base2}/api/state", headers=auth).json()["setpoint"][
+            "joints"]["position"][0] - joints[-1]["position"][0]) < 1e-3, 20,
+            "the arm at the recording's end")
+        # without the token it refuses, before sending anything
+        res = subprocess.run([EXE, "replay", str(out), "--to-dashboard", base2],
+                             capture_output=True, text=True, timeout=60,
+                             env={k: v for k, v in os.environ.items()
+                                  if k != "HYDROARM_TOKEN"})
+        assert res.returncode == 2 and "token" in res.stderr
+    finally:
+        stop(serve2)
+
+
+def _healthy(base: str) -> bool:
+    try:
+        return httpx.get(f"{base}/healthz", timeout=1).json()["controller_online"] is True
+    except (httpx.HTTPError, ValueError):
+        return False

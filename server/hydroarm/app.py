@@ -46,6 +46,10 @@ def add_commands(sub) -> None:
                         "none, or a number")
     p.add_argument("--stream-scheduling", default="auto", choices=("auto", "fifo", "nice", "none"),
                    help="stream priority: auto = SCHED_FIFO if permitted, else nice -10")
+    p.add_argument("--record", metavar="FILE.mcap", default=None,
+                   help="record every message of the robot to an MCAP file (its own process)")
+    p.add_argument("--foxglove", metavar="PORT", type=int, nargs="?", const=8765, default=None,
+                   help="serve a Foxglove WebSocket live view on 127.0.0.1:PORT (default 8765)")
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("sim", help="the simulated hydraulic controller alone")
@@ -121,7 +125,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from .dashboard import Dashboard
     from .sim import SimProcess
     from .stream.client import StreamError
-    from .stream.protocol import stream_zenoh_config
+    from .stream.protocol import loopback_form, stream_zenoh_config
 
     _logging(args.log_level)
     arm = load_robot(args.robot)
@@ -139,7 +143,24 @@ def cmd_serve(args: argparse.Namespace) -> int:
         log.error("%s (is another hydroarm or Zenoh peer using %s?)", exc, listen)
         return 1
     sim = console = None
+    extras = []  # recorder and Foxglove bridge: processes of their own
     try:
+        loopback = [loopback_form(ep) for ep in listen] or None
+        if args.record:
+            from .record import start_recorder_process
+
+            extras.append(start_recorder_process(args.robot, cfg, args.record,
+                                                 connect=loopback))
+            log.info("recording to %s", args.record)
+        if args.foxglove is not None:
+            from .foxglove import start_foxglove_process
+
+            extras.append(start_foxglove_process(args.robot, cfg, port=args.foxglove,
+                                                 connect=loopback))
+            log.info("Foxglove live view on ws://127.0.0.1:%d", args.foxglove)
+        for proc in extras:
+            if not proc.wait_ready(30):
+                log.error("a helper process (%s) did not start", type(proc).__name__)
         if not args.no_sim:
             if not listen:
                 log.error("the built-in simulator needs a --zenoh-listen endpoint to join")
@@ -174,4 +195,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
         dashboard.stop()
         if sim is not None:
             sim.stop()
+        for proc in extras:  # after the stream's last (hold) setpoint: it is in the file
+            proc.stop()
     return 0

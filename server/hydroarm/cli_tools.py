@@ -9,10 +9,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 log = logging.getLogger("hydroarm")
 
@@ -104,10 +106,64 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 # -- replay ----------------------------------------------------------------------------------
-#: TODO(lease): replaying onto a real network must take the control lease first (and give it
-#: back), like every other command source. Until that is wired, --to-network is refused unless
-#: this flag says the operator knows the recording will move whatever controller listens.
+#: Replaying onto a real network goes through a running dashboard (``--to-dashboard URL``): the
+#: replay takes its control lease and sends the recorded joints as targets, so the dashboard's
+#: stream stays the one publisher and its limits, e-stop and audit trail apply. Publishing the
+#: recorded setpoints straight onto a network (``--to-network``) bypasses all of that: refused
+#: unless this flag says the operator means it (and no dashboard drives that robot).
 I_KNOW = "--i-know-this-moves-the-arm"
+#: Targets per second when replaying through a dashboard (its generator smooths between them).
+REPLAY_TARGET_HZ = 20.0
+
+
+def replay_through_dashboard(path: str, url: str, token: str, speed: float = 1.0,
+                             progress=None) -> dict:
+    """Fly a recording's commanded joints on the arm a dashboard drives: take the lease, send
+    the recorded joint setpoints as targets at REPLAY_TARGET_HZ of recorded time, hold and
+    release at the end. Every target goes through the dashboard's authority and limits; an
+    e-stop or a take-over ends the replay (its refusal is returned)."""
+    import httpx
+
+    from .record import read_recording
+
+    rec = read_recording(path)
+    robot = rec.robot
+    joints = [m for m in rec.messages if m[0].topic.endswith("/setpoint/joints")]
+    if not joints:
+        raise ValueError(f"{path}: no setpoint/joints messages to replay")
+    msgs = [json.loads(m.data) for _, m in joints]
+    with httpx.Client(base_url=url, timeout=10, trust_env=False,
+                      headers={"Authorization": f"Bearer {token}"}) as api:
+        info = api.get("/api/robot")
+        info.raise_for_status()
+        if robot is not None and info.json()["id"] != robot:
+            raise ValueError(f"the recording is of {robot}; the dashboard drives "
+                             f"{info.json()['id']}")
+        r = api.post("/api/control", json={"holder": f"replay {Path(path).name}"})
+        if r.status_code != 200:
+            raise RuntimeError(f"no control lease: {r.json().get('reason', r.text)}")
+        lease = {"X-Hydroarm-Lease": r.json()["lease"]}
+        t0_rec, t0 = msgs[0]["stamp_ns"] * 1e-9, time.monotonic()
+        period, next_t, sent, refused = 1.0 / REPLAY_TARGET_HZ, 0.0, 0, None
+        try:
+            for m in msgs:
+                t_rec = m["stamp_ns"] * 1e-9 - t0_rec
+                if t_rec < next_t and m is not msgs[-1]:
+                    continue
+                next_t = t_rec + period
+                delay = t0 + t_rec / speed - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                r = api.post("/api/target", headers=lease, json={"joints": m["position"]})
+                if r.status_code != 200:
+                    refused = r.json()
+                    break
+                sent += 1
+                if progress is not None:
+                    progress(t_rec, msgs[-1]["stamp_ns"] * 1e-9 - t0_rec, sent)
+        finally:
+            api.delete("/api/control", headers=lease)
+    return {"targets_sent": sent, "setpoints_in_file": len(msgs), "refused": refused}
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -116,11 +172,28 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     _logging(args.log_level)
     config = None
+    if args.to_dashboard:
+        token = args.token or os.environ.get("HYDROARM_TOKEN")
+        if not token:
+            print("--to-dashboard needs the dashboard's token (--token or HYDROARM_TOKEN)",
+                  file=sys.stderr)
+            return 2
+        try:
+            out = replay_through_dashboard(
+                args.file, args.to_dashboard, token, args.speed,
+                lambda t, d, n: print(f"  {t:7.2f} / {d:.2f} s  {n} targets", flush=True))
+        except (OSError, ValueError, RuntimeError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(out), flush=True)
+        return 0 if out["refused"] is None else 1
     if args.to_network:
         if not args.i_know:
-            print("refused: --to-network would send the recorded setpoints to whatever "
-                  "controller listens there. It will need the control lease (not wired yet); "
-                  f"until then add {I_KNOW} to do it anyway.", file=sys.stderr)
+            print("refused: --to-network would publish the recorded setpoints to whatever "
+                  "controller listens there, past every dashboard's lease, limits and e-stop. "
+                  "Use --to-dashboard URL (the replay takes the control lease and the "
+                  f"dashboard flies it), or add {I_KNOW} if you really mean it.",
+                  file=sys.stderr)
             return 2
         if not (args.zenoh_connect or args.zenoh_config):
             print("--to-network needs --zenoh-connect or --zenoh-config", file=sys.stderr)
@@ -195,9 +268,14 @@ def add_commands(sub) -> None:
     p.add_argument("file", metavar="FILE.mcap")
     p.add_argument("--speed", type=float, default=1.0, help="1 = recorded pace, 2 = twice ...")
     p.add_argument("--robot", default=None, help="default: the robot named in the recording")
+    p.add_argument("--to-dashboard", metavar="URL", default=None,
+                   help="fly the recording on the arm a running dashboard drives (e.g. "
+                        "http://127.0.0.1:8000): takes its control lease, sends the recorded "
+                        "joints as targets; needs --token or HYDROARM_TOKEN")
+    p.add_argument("--token", default=None, help="the dashboard's token (for --to-dashboard)")
     p.add_argument("--to-network", action="store_true",
-                   help="publish to --zenoh-connect/--zenoh-config instead of a private "
-                        f"simulator (refused without {I_KNOW}; will need the control lease)")
+                   help="publish the recorded setpoints straight to --zenoh-connect/"
+                        f"--zenoh-config (bypasses every dashboard: refused without {I_KNOW})")
     p.add_argument(I_KNOW, dest="i_know", action="store_true", help=argparse.SUPPRESS)
     _zenoh_options(p)
     p.set_defaults(func=cmd_replay)
