@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import multiprocessing
 import threading
 import time
 
@@ -25,6 +24,7 @@ from foxglove.channels import FrameTransformsChannel
 from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Timestamp, Vector3
 
 from . import bus
+from .children import Child, dialing_config
 from .kinematics.rotations import matrix_to_quat
 from .record import LIVELINESS_SCHEMA, schema_name_for, shipped_schemas
 from .robot import Robot
@@ -174,54 +174,17 @@ class FoxgloveBridge:
 
 
 # -- in a process of its own (for `serve --foxglove`) --------------------------------------------
-class FoxgloveProcess:
-    """A handle on a bridge running in its own process."""
-
-    def __init__(self, process, stop_event, ready_event):
-        self.process = process
-        self._stop = stop_event
-        self._ready = ready_event
-
-    def wait_ready(self, timeout: float = 10.0) -> bool:
-        return self._ready.wait(timeout)
-
-    def stop(self, timeout: float = 10.0) -> int | None:
-        self._stop.set()
-        self.process.join(timeout)
-        if self.process.is_alive():
-            self.process.kill()
-            self.process.join()
-        return self.process.exitcode
-
-
-def _bridge_main(robot: str, config_json5: str, host: str, port: int, stop_event,
-                 ready_event) -> None:
-    logging.basicConfig(level="INFO", format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    bridge = FoxgloveBridge(robot, zenoh.Config.from_json5(config_json5), host=host,
-                            port=port).start()
-    ready_event.set()
-    try:
-        while not stop_event.wait(0.2):
-            pass
-    finally:
-        bridge.stop()
+def _bridge(robot: str, config_json: str, host: str, port: int) -> FoxgloveBridge:
+    return FoxgloveBridge(robot, zenoh.Config.from_json5(config_json), host=host,
+                          port=port).start()
 
 
 def start_foxglove_process(robot: str, config: zenoh.Config | str, *, host: str = "127.0.0.1",
-                           port: int = DEFAULT_PORT,
-                           connect: list[str] | None = None) -> FoxgloveProcess:
-    """Run a ``FoxgloveBridge`` in its own process (``spawn``; never fork after Zenoh opened).
+                           port: int = DEFAULT_PORT, connect: list[str] | None = None) -> Child:
+    """Run a ``FoxgloveBridge`` in its own process (``hydroarm.children.Child``).
 
     As ``start_recorder_process``: the config's listen endpoints are dropped and ``connect``
     replaces its connect endpoints (e.g. with the dashboard's own listen endpoint).
     """
-    cfg = zenoh.Config.from_json5(config if isinstance(config, str) else str(config))
-    cfg.insert_json5("listen/endpoints", "[]")
-    if connect is not None:
-        cfg.insert_json5("connect/endpoints", json.dumps(connect))
-    ctx = multiprocessing.get_context("spawn")
-    stop_event, ready_event = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=_bridge_main, name="hydroarm-foxglove", daemon=True,
-                       args=(robot, str(cfg), host, port, stop_event, ready_event))
-    proc.start()
-    return FoxgloveProcess(proc, stop_event, ready_event)
+    return Child("hydroarm-foxglove", _bridge, robot, dialing_config(config, connect), host,
+                 port)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import multiprocessing
 import queue
 import threading
 import time
@@ -36,6 +35,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from . import bus
+from .children import Child, dialing_config
 from .robot import Robot
 
 log = logging.getLogger("hydroarm.record")
@@ -246,58 +246,21 @@ class SessionRecorder:
 
 
 # -- the recorder in a process of its own (for `serve --record`) -------------------------------
-class RecorderProcess:
-    """A handle on a recorder running in its own process."""
-
-    def __init__(self, process, stop_event, ready_event, path: Path):
-        self.process = process
-        self.path = path
-        self._stop = stop_event
-        self._ready = ready_event
-
-    def wait_ready(self, timeout: float = 10.0) -> bool:
-        """True once the recorder's Zenoh session is open and subscribed."""
-        return self._ready.wait(timeout)
-
-    def stop(self, timeout: float = 15.0) -> int | None:
-        """Finish the file cleanly and end the process; its exit code."""
-        self._stop.set()
-        self.process.join(timeout)
-        if self.process.is_alive():
-            self.process.kill()
-            self.process.join()
-        return self.process.exitcode
-
-
-def _recorder_main(robot: str, config_json5: str, path: str, stop_event, ready_event) -> None:
-    logging.basicConfig(level="INFO", format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    rec = SessionRecorder(robot, zenoh.Config.from_json5(config_json5), path).start()
-    ready_event.set()
-    try:
-        while not stop_event.wait(0.2):
-            pass
-    finally:
-        rec.stop()
+def _recorder(robot: str, config_json: str, path: str) -> SessionRecorder:
+    return SessionRecorder(robot, zenoh.Config.from_json5(config_json), path).start()
 
 
 def start_recorder_process(robot: str, config: zenoh.Config | str, path: str | Path, *,
-                           connect: list[str] | None = None) -> RecorderProcess:
-    """Run a ``SessionRecorder`` in its own process (``spawn``: never fork after Zenoh opened).
+                           connect: list[str] | None = None) -> Child:
+    """Run a ``SessionRecorder`` in its own process (``hydroarm.children.Child``: spawned,
+    ended by ``stop()`` or by its parent going away; the file is finished either way).
 
     ``config`` is the Zenoh config to record with (a ``zenoh.Config`` or its JSON5 text). Its
     listen endpoints are dropped (a recorder only dials); ``connect`` replaces its connect
     endpoints, e.g. with the dashboard's own listen endpoint.
     """
-    cfg = zenoh.Config.from_json5(config if isinstance(config, str) else str(config))
-    cfg.insert_json5("listen/endpoints", "[]")
-    if connect is not None:
-        cfg.insert_json5("connect/endpoints", json.dumps(connect))
-    ctx = multiprocessing.get_context("spawn")
-    stop_event, ready_event = ctx.Event(), ctx.Event()
-    proc = ctx.Process(target=_recorder_main, name="hydroarm-recorder", daemon=True,
-                       args=(robot, str(cfg), str(path), stop_event, ready_event))
-    proc.start()
-    return RecorderProcess(proc, stop_event, ready_event, Path(path))
+    return Child("hydroarm-recorder", _recorder, robot, dialing_config(config, connect),
+                 str(path))
 
 
 # -- reading ----------------------------------------------------------------------------------

@@ -14,7 +14,6 @@ This is the controller contract of the README.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 import socket
@@ -132,6 +131,7 @@ class SimulatedController:
                 raise ValueError("bad position/velocity arrays")
             seq = int(msg["seq"])
             source = str(msg.get("source", ""))
+            synced_to = msg.get("controller", self.instance)
         except (ValueError, KeyError, TypeError) as exc:
             log.warning("ignored a malformed setpoint: %s", exc)
             return
@@ -150,6 +150,9 @@ class SimulatedController:
                     log.warning("ignoring setpoints from %s: following %s", source,
                                 self._following)
                 return
+            if synced_to is not None and synced_to != self.instance:
+                return  # computed for another controller (before the dashboard re-synced to
+                #         this one): following it would drive the arm from where it is not
             self._cmd = (x, v, seq, now)
 
     def _on_dashboard_alive(self, sample: zenoh.Sample) -> None:
@@ -214,24 +217,11 @@ class SimulatedController:
                 next_t = time.monotonic()
 
 
-def _sim_main(conn, robot: str, config_json: str, settings: SimSettings, log_level: str) -> None:
-    """The simulator in a process of its own, until the parent closes the pipe (or dies)."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops it, after the dashboard
-
-    logging.basicConfig(level=log_level.upper(),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+def _simulator(robot: str, config_json: str, settings: SimSettings) -> SimulatedController:
     from . import load_robot
 
-    sim = SimulatedController(load_robot(robot), zenoh.Config.from_json5(config_json),
-                              settings).start()
-    conn.send("ready")
-    with contextlib.suppress(EOFError, OSError):
-        conn.recv()
-    sim.stop()
-    logging.shutdown()
-    os._exit(0)
+    return SimulatedController(load_robot(robot), zenoh.Config.from_json5(config_json),
+                               settings).start()
 
 
 class SimProcess:
@@ -240,42 +230,30 @@ class SimProcess:
 
     def __init__(self, robot: str, config_json: str, settings: SimSettings = SimSettings(),
                  log_level: str = "INFO"):
-        self._args = (robot, config_json, settings, log_level)
-        self._proc = None
-        self._conn = None
+        self._args = (robot, config_json, settings)
+        self._log_level = log_level
+        self._child = None
 
     def start(self, timeout: float = 30.0) -> SimProcess:
-        import multiprocessing
+        from .children import Child
 
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_sim_main, args=(child, *self._args),
-                                 name="hydroarm-sim", daemon=True)
-        self._proc.start()
-        child.close()
-        if not self._conn.poll(timeout):
-            self._proc.kill()
+        self._child = Child("hydroarm-sim", _simulator, *self._args, log_level=self._log_level)
+        if not self._child.wait_ready(timeout):
+            self._child.kill()
             raise RuntimeError("the simulated controller did not start")
-        self._conn.recv()
         return self
 
     def stop(self, timeout: float = 5.0) -> None:
-        if self._proc is None:
-            return
-        self._conn.close()
-        self._proc.join(timeout)
-        if self._proc.is_alive():
-            self._proc.kill()
-            self._proc.join(2.0)
-        self._proc = None
+        if self._child is not None:
+            self._child.stop(timeout)
+            self._child = None
 
     def kill(self) -> None:
         """Die like a crashed controller (SIGKILL): no goodbye, the token just vanishes."""
-        if self._proc is not None:
-            self._proc.kill()
-            self._proc.join(2.0)
-            self._proc = None
+        if self._child is not None:
+            self._child.kill()
+            self._child = None
 
     @property
     def pid(self) -> int | None:
-        return self._proc.pid if self._proc is not None else None
+        return self._child.pid if self._child is not None else None

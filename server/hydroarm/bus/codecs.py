@@ -42,18 +42,22 @@ def _setpoint_extras(source: str | None, continuous, actuator_kinds) -> dict[str
 def encode_setpoint(*, robot: str, seq: int, stamp_ns: int, kind: str, mode: str,
                     names: tuple[str, ...], position: np.ndarray, velocity: np.ndarray,
                     units: list[str], actuator_kinds: tuple[str, ...] | None = None,
-                    source: str | None = None, continuous=None, epoch: int = 0) -> bytes:
+                    source: str | None = None, continuous=None, epoch: int = 0,
+                    controller: str | None = None) -> bytes:
     """One ``setpoint/joints`` or ``setpoint/actuators`` message.
 
     ``source`` names the dashboard that publishes it (a controller follows one);
     ``continuous`` flags the entries that turn without end (their position is not wrapped:
     it counts turns, and the limits do not apply to it); ``epoch`` counts the stream's
     re-syncs to the controller's measured state (between two epochs the setpoint may jump: to
-    where the arm is; within one it never does).
+    where the arm is; within one it never does); ``controller`` names the controller instance
+    (its ``state`` source) the stream last re-synced to: a controller follows only setpoints
+    that name it.
     """
     msg: dict[str, Any] = {
         "schema": SCHEMA_VERSION, "robot": robot, "seq": seq, "stamp_ns": stamp_ns,
-        "kind": kind, "mode": mode, "epoch": int(epoch), "names": list(names),
+        "kind": kind, "mode": mode, "epoch": int(epoch), "controller": controller,
+        "names": list(names),
         "position": _floats(position), "velocity": _floats(velocity), "units": units,
         **_setpoint_extras(source, continuous, actuator_kinds),
     }
@@ -82,8 +86,9 @@ class SetpointTemplate:
         self._tail = tail + "}"
 
     def fill(self, mode: str, position: np.ndarray, velocity: np.ndarray,
-             epoch: int = 0) -> str:
-        return "".join((self._head, json.dumps(mode), ',"epoch":', str(int(epoch)), self._names,
+             epoch: int = 0, controller: str | None = None) -> str:
+        return "".join((self._head, json.dumps(mode), ',"epoch":', str(int(epoch)),
+                        ',"controller":', json.dumps(controller).replace("%", "%%"), self._names,
                         json.dumps(_floats(position), separators=(",", ":")), ',"velocity":',
                         json.dumps(_floats(velocity), separators=(",", ":")), self._tail))
 

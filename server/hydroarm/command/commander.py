@@ -100,6 +100,7 @@ class Commander:
         self.estop_changed = False  # the shell publishes the latch when set, then clears it
         self._presses: list[str] = []  # ids of recent e-stop presses (one press, two paths)
         self.epoch = 0  # counts re-syncs to the measured state (a setpoint jump to the arm)
+        self.synced_to: str | None = None  # the controller instance the command was synced to
 
     # -- events ----------------------------------------------------------------------------
     def _record(self, kind: str, source: str, outcome: Outcome, **detail) -> Outcome:
@@ -352,6 +353,7 @@ class Commander:
             q = self.arm.joints_from_actuators(np.clip(self.arm.actuators(q), gen.lo, gen.hi))
         self.tracker.reset(q)
         self.epoch += 1
+        self.synced_to = self.controller.source
 
     # -- the tick ---------------------------------------------------------------------------
     def tick(self, now: float):

@@ -351,13 +351,13 @@ class StreamNode:
 
     def _encode(self, sp: Setpoint) -> tuple[str, str]:
         cached = self._encoded
-        epoch = self.commander.epoch
-        if cached is not None and cached[0] is sp and cached[3] == epoch:  # at rest: the same
+        sync = (self.commander.epoch, self.commander.synced_to)
+        if cached is not None and cached[0] is sp and cached[3] == sync:  # at rest: the same
             return cached[1], cached[2]
         tj, ta = self._templates
-        j = tj.fill(sp.mode, sp.joints, sp.joint_velocity, epoch)
-        a = ta.fill(sp.mode, sp.actuators, sp.actuator_velocity, epoch)
-        self._encoded = (sp, j, a, epoch)
+        j = tj.fill(sp.mode, sp.joints, sp.joint_velocity, *sync)
+        a = ta.fill(sp.mode, sp.actuators, sp.actuator_velocity, *sync)
+        self._encoded = (sp, j, a, sync)
         return j, a
 
     def _publish_events(self, events) -> None:
