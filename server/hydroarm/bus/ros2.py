@@ -491,7 +491,11 @@ class Ros2Publisher:
     def put(self, msg: Any, stamp_ns: int | None = None) -> int:
         """Serialise ``msg`` (rosbags message or dict), attach, publish; returns its sequence
         number. ``stamp_ns``: the attachment's source timestamp (default now)."""
-        payload = encode_cdr(msg, self.msg_type)
+        return self.put_cdr(encode_cdr(msg, self.msg_type), stamp_ns)
+
+    def put_cdr(self, payload: bytes | bytearray, stamp_ns: int | None = None) -> int:
+        """Publish a payload already serialised (CDR with its 4-byte header), attached as
+        ``put`` does; returns its sequence number. For callers that encode ahead of time."""
         with self._lock:
             seq = self._seq
             self._seq += 1
