@@ -161,9 +161,11 @@ class StreamClient:
             # loser would see no exit code (stop() joins from the caller's thread).
             multiprocessing.connection.wait([self._proc.sentinel],
                                             3.0 if self._stopping else 0.5)
+            # The loser of that race sees no exit code (its waitpid fails) and, for the same
+            # reason, is_alive() True: wait a little for the winner's code either way.
             for _ in range(50):
                 code = self._proc.exitcode
-                if code is not None or self._proc.is_alive():
+                if code is not None:
                     break
                 time.sleep(0.01)
         self.down_reason = (f"the stream process ended (exit code {code})" if code is not None
