@@ -46,6 +46,12 @@ def add_commands(sub) -> None:
                         "none, or a number")
     p.add_argument("--stream-scheduling", default="auto", choices=("auto", "fifo", "nice", "none"),
                    help="stream priority: auto = SCHED_FIFO if permitted, else nice -10")
+    p.add_argument("--ros2", action="store_true",
+                   help="also a ROS 2 node over rmw_zenoh (domain $ROS_DOMAIN_ID, default 0): "
+                        "setpoint topics, /robot_description, /joint_states in, e-stop both ways")
+    p.add_argument("--ros2-forward-topic", default="", metavar="TOPIC",
+                   help="with --ros2: the commanded joints (URDF order) as Float64MultiArray "
+                        "every tick, e.g. /forward_position_controller/commands")
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("sim", help="the simulated hydraulic controller alone")
@@ -111,6 +117,22 @@ def _stream_cpu(value: str) -> int | str | None:
             from None
 
 
+def _ros2_options(args: argparse.Namespace) -> dict:
+    """The stream's ROS 2 settings from ``--ros2*`` and ``ROS_DOMAIN_ID`` (checked here)."""
+    if not args.ros2:
+        if args.ros2_forward_topic:
+            raise SystemExit("--ros2-forward-topic needs --ros2")
+        return {}
+    from .bus import ros2
+
+    try:
+        forward = ros2.resolve_topic(args.ros2_forward_topic) if args.ros2_forward_topic else ""
+        return dict(ros2=True, ros2_domain_id=ros2.domain_id_from_env(),
+                    ros2_forward_topic=forward)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     import uvicorn
@@ -129,10 +151,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
     cfg = bus.session_config(listen=listen, connect=args.zenoh_connect,
                              config_file=args.zenoh_config)
     token = args.token or os.environ.get("HYDROARM_TOKEN") or new_token()
+    stream_options = _ros2_options(args)
     dashboard = Dashboard(arm, cfg, rate_hz=args.rate, lease_ttl_s=args.lease_ttl,
                           controller_timeout_s=args.controller_timeout,
                           stream_cpu=_stream_cpu(args.stream_cpu),
-                          scheduling=args.stream_scheduling, log_level=args.log_level)
+                          scheduling=args.stream_scheduling, log_level=args.log_level,
+                          stream_options=stream_options)
     try:
         dashboard.start()
     except (RuntimeError, StreamError) as exc:

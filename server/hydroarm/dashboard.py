@@ -50,7 +50,8 @@ class Dashboard:
     def __init__(self, arm: Robot, config: zenoh.Config, *, rate_hz: float = 100.0,
                  lease_ttl_s: float = 5.0, controller_timeout_s: float = 1.0,
                  name: str | None = None, stream_cpu: int | str | None = "auto",
-                 scheduling: str = "auto", log_level: str | None = None):
+                 scheduling: str = "auto", log_level: str | None = None,
+                 stream_options: dict | None = None):
         self.arm = arm
         self.rate_hz = float(rate_hz)
         self.lease_ttl_s = float(lease_ttl_s)
@@ -62,6 +63,7 @@ class Dashboard:
             controller_timeout_s=controller_timeout_s, name=self.name, cpu=cpu,
             scheduling=scheduling,
             log_level=log_level or logging.getLevelName(logging.getLogger().level))
+        self._settings.update(stream_options or {})  # more StreamSettings, e.g. the ROS 2 ones
         self.events = EventLog()
         self.stream: StreamClient | None = None
         self.session: zenoh.Session | None = None

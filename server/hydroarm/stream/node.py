@@ -112,7 +112,14 @@ class StreamNode:
         self._status_every = max(1, round(self.rate_hz / settings.status_hz))
         self.mailbox = _Mailbox(conn)
         robot = arm.id
-        self.session = s = bus.open_session(zenoh.Config.from_json5(settings.zenoh_config_json))
+        cfg = zenoh.Config.from_json5(settings.zenoh_config_json)
+        self.ros2 = None  # ROS 2 hook: the rmw_zenoh participant (ros2_bridge.py), --ros2
+        if settings.ros2:
+            from .ros2_bridge import Ros2Bridge, session_config
+            session_config(cfg)
+        self.session = s = bus.open_session(cfg)
+        if settings.ros2:
+            self.ros2 = Ros2Bridge(self)
         self._pub_joints = bus.publisher(s, bus.key(robot, "setpoint/joints"))
         self._pub_actuators = bus.publisher(s, bus.key(robot, "setpoint/actuators"))
         self._pub_estop = bus.publisher(s, bus.key(robot, "estop"))
@@ -145,10 +152,14 @@ class StreamNode:
             log.warning("ignored a malformed controller state: %s", exc)
             return
         with self.lock:
-            self.commander.on_controller_state(msg, time.monotonic())
+            if self.ros2 is None or self.ros2.native_state_allowed():  # ROS 2 hook
+                self.commander.on_controller_state(msg, time.monotonic())
 
     def _on_controller_alive(self, sample: zenoh.Sample) -> None:
         with self.lock:
+            if self.ros2 is not None:  # ROS 2 hook: it decides which controller counts
+                self.ros2.on_native_token(sample.kind == zenoh.SampleKind.PUT, time.monotonic())
+                return
             self.commander.on_controller_token(sample.kind == zenoh.SampleKind.PUT,
                                                time.monotonic())
 
@@ -301,6 +312,8 @@ class StreamNode:
                                                  reason=e.reason, source=self.name))
         except zenoh.ZError as exc:
             log.error("could not publish the e-stop: %s", exc)
+        if self.ros2 is not None:  # ROS 2 hook
+            self.ros2.publish_estop(e.active)
 
     def run(self) -> None:
         reader = threading.Thread(target=self._serve_front, name="stream-front", daemon=True)
@@ -333,12 +346,16 @@ class StreamNode:
             now = time.monotonic()
             sp, events, estop_changed = self._compute(now)
             j, a = self._encode(sp)
+            if self.ros2 is not None:  # ROS 2 hook: its CDR before the deadline
+                self.ros2.prepare(sp)
             _sleep_until(deadline)
             stamp = bus.now_ns()
             seq = tick + 1
             self._pub_joints.put(j % (seq, stamp))
             self._pub_actuators.put(a % (seq, stamp))
             t_pub = time.perf_counter()
+            if self.ros2 is not None:  # ROS 2 hook: its puts right after the JSON ones
+                self.ros2.publish(stamp)
             late = t_pub - deadline
             st = self.stats
             st["ticks"] += 1
@@ -379,6 +396,8 @@ class StreamNode:
     def _close(self) -> None:
         self._stop.set()
         try:
+            if self.ros2 is not None:  # ROS 2 hook
+                self.ros2.close()
             self._token.undeclare()
             for sub in self._subs:
                 sub.undeclare()

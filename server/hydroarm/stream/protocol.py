@@ -34,6 +34,11 @@ class StreamSettings:
     scheduling: str = "auto"  # auto: SCHED_FIFO if permitted, else nice -10, else as is
     fifo_priority: int = 50
     log_level: str = "INFO"
+    # ROS 2 over rmw_zenoh (stream/ros2_bridge.py), ``serve --ros2``
+    ros2: bool = False
+    ros2_domain_id: int = 0
+    ros2_forward_topic: str = ""  # Float64MultiArray of the commanded joints per tick; "": none
+    ros2_cache_dir: str = ""  # where the URDF and meshes go; "": $XDG_CACHE_HOME/hydroarm
 
 
 def endpoint_with_port(endpoint: str, port: int) -> str | None:
