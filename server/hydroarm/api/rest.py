@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import json
 import logging
 from typing import Any
 
 import numpy as np
 from fastapi import FastAPI, Header, Query, Request
-from fastapi.responses import JSONResponse, RedirectResponse, StreamingResponse
+from fastapi.responses import JSONResponse, RedirectResponse, Response, StreamingResponse
 
 from ..command import Code, Outcome
 from ..dashboard import Dashboard
@@ -62,6 +63,13 @@ def answer(out: Outcome, **extra) -> JSONResponse | dict:
     return {"accepted": True, "code": out.code.value, "reason": None, **extra}
 
 
+@functools.lru_cache(maxsize=8)
+def _urdf_text(arm, mesh_uri_prefix: str) -> str:
+    from ..urdf import urdf_xml  # trimesh: imported on the first request only
+
+    return urdf_xml(arm, mesh_uri_prefix)
+
+
 def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolicy | None = None,
                ) -> FastAPI:
     """The FastAPI app over one running dashboard (and optionally the 3D console).
@@ -96,6 +104,15 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
     @app.get("/api/robot")
     def robot() -> dict:
         return robot_dict(arm)
+
+    @app.get("/api/robot/urdf", response_class=Response,
+             responses={200: {"content": {"text/xml": {}}}})
+    def robot_urdf(mesh_uri_prefix: str = Query(
+            "meshes/", max_length=500,
+            description="what mesh file names start with (as `hydroarm urdf "
+                        "--mesh-uri-prefix`)")) -> Response:
+        """The URDF of the serial chain, the text `hydroarm urdf` writes."""
+        return Response(_urdf_text(arm, mesh_uri_prefix), media_type="text/xml")
 
     @app.post("/api/fk")
     def fk(body: JointsBody) -> dict:
