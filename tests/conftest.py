@@ -131,7 +131,8 @@ class Stack:
 
     def __init__(self, robot: str, rate_hz: float = 200.0, console: bool = False,
                  lease_ttl_s: float = 120.0, controller_timeout_s: float = 1.0,
-                 sim: bool = True, take_lease: bool = True):
+                 sim: bool = True, take_lease: bool = True,
+                 stream_options: dict | None = None):
         import threading
         import time
 
@@ -149,7 +150,8 @@ class Stack:
         self.config = bus.session_config(listen=[self.endpoint])
         self.dashboard = Dashboard(self.arm, self.config, rate_hz=rate_hz,
                                    lease_ttl_s=lease_ttl_s,
-                                   controller_timeout_s=controller_timeout_s).start()
+                                   controller_timeout_s=controller_timeout_s,
+                                   stream_options=stream_options).start()
         self.sim = None
         if sim:
             self.start_sim()
