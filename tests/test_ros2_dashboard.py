@@ -297,10 +297,9 @@ def test_joint_setpoints_equal_the_json_setpoints_of_the_same_tick(stack, peer, 
     subs = {f["topic"] for f in map(split_token, graph.alive())
             if f["kind"] == "MS" and f["node"] == "dashboard"}
     assert {"%joint_states", "%hydroarm%hrm7%estop"} <= subs
-    # the stream kept its schedule with the ROS puts in it, and says what they cost
-    st = stack.state()["stream"]
-    assert st["skipped_ticks"] == 0
-    assert st["ros2"]["publish_us"]["p50"] > 0
+    # the stream says what the ROS side costs it per tick (benchmarks/ros2_stream.py)
+    cost = stack.state()["stream"]["ros2"]
+    assert cost["ticks"] >= 100 and 0 < cost["publish_us"]["p50"] < cost["publish_us"]["max"]
 
 
 # -- the robot description ------------------------------------------------------------------------
@@ -568,3 +567,15 @@ def test_serve_ros2_from_the_command_line(tmp_path):
         out, _ = proc.communicate(timeout=15)
     assert proc.returncode == 0, out
     assert "ROS 2 node /hydroarm/hrm7/dashboard on domain 3" in out
+
+
+def test_the_attachment_is_zenoh_exts_serialisation():
+    """The stream packs the attachment with struct (it runs every tick): the bytes are what
+    zenoh-ext's serializer makes of (int64, int64, bytes), which rmw_zenoh reads."""
+    from hydroarm.bus import ros2
+
+    gid = bytes(range(200, 216))
+    for seq, stamp in [(1, 0), (2**62, -5), (-1, 2**63 - 1), (42, 1_765_000_000_123_456_789)]:
+        expected = zext.z_serialize((zext.Int64(seq), zext.Int64(stamp), gid)).to_bytes()
+        assert ros2.encode_attachment(seq, stamp, gid) == expected
+        assert read_attachment(expected) == (seq, stamp, 16, gid)

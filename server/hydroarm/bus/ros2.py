@@ -47,6 +47,7 @@ from __future__ import annotations
 import itertools
 import os
 import re
+import struct
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -254,12 +255,16 @@ class Attachment:
     publisher_gid: bytes
 
 
+#: The zenoh-ext serialisation of (int64, int64, 16 bytes): LE, LE, a 1-byte length, the bytes.
+_ATTACHMENT = struct.Struct(f"<qqB{GID_SIZE}s")
+
+
 def encode_attachment(sequence_number: int, source_timestamp_ns: int, gid: bytes) -> bytes:
-    """The current (Jazzy/Kilted/Rolling) attachment: 33 bytes, zenoh-ext serialised."""
+    """The current (Jazzy/Kilted/Rolling) attachment: 33 bytes, as zenoh-ext serialises it
+    (packed here with ``struct``, a tenth of ``z_serialize``'s cost: it runs every tick)."""
     if len(gid) != GID_SIZE:
         raise ValueError(f"a GID has {GID_SIZE} bytes, got {len(gid)}")
-    return zext.z_serialize((zext.Int64(sequence_number), zext.Int64(source_timestamp_ns),
-                             bytes(gid))).to_bytes()
+    return _ATTACHMENT.pack(sequence_number, source_timestamp_ns, GID_SIZE, gid)
 
 
 def decode_attachment(data: bytes) -> Attachment:

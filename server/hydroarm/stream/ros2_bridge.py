@@ -4,12 +4,13 @@ The setpoints go out as ROS 2 topics from where they are made, every tick, besid
 keys (which stay as they are). ``StreamNode`` creates one ``Ros2Bridge`` on its own Zenoh
 session and calls it at a few marked points:
 
-* ``prepare(sp)`` just before the deadline, after the JSON is encoded: the CDR of the tick's
-  JointStates (and the forward command) is built then, with a zero header stamp;
+* ``prepare(sp)`` just before the deadline, after the JSON is encoded: the tick's positions
+  and velocities are written into CDR templates of the JointStates (and of the forward
+  command) that rosbags serialised once at start (the same bytes, checked then);
 * ``publish(stamp_ns)`` right after the JSON puts at the deadline: the tick's stamp is written
   into the ready CDR (8 bytes at a fixed offset) and the samples are put. The ROS side thus
   adds only its puts after the deadline, never a serialisation, and the JSON setpoints go
-  first, as without ROS;
+  first, as without ROS (the stamp is only known at the deadline, and must equal the JSON's);
 * ``publish_estop(active)`` where the node publishes the JSON e-stop (on a change, and once a
   second while latched);
 * ``on_native_token`` / ``native_state_allowed`` from the node's hydroarm controller
@@ -22,8 +23,8 @@ Float64MultiArray``, the commanded joints in URDF order = the model's order, att
 = the tick's), ``/robot_description`` (``std_msgs/msg/String``, transient local depth 1: the
 URDF with ``file://`` mesh URIs into ``robot_description_dir``), ``/hydroarm/<robot>/estop``
 (``std_msgs/msg/Bool``, both ways) and ``/joint_states`` (in). The tick topics are reliable
-keep-last 10 with rmw_zenoh's congestion control for them (DROP): a slow ROS subscriber can
-never hold up the tick; the JSON setpoints keep BLOCK.
+keep-last 10 with what rmw_zenoh does for them: congestion control DROP (a slow ROS
+subscriber can never hold up the tick; the JSON setpoints keep BLOCK) and no express flag.
 
 **Which controller.** The link is online from a hydroarm ``state`` controller (its
 ``alive/controller`` token) or from a ROS one (the liveliness token of a publisher of
@@ -146,16 +147,42 @@ def node_of_token(key: str) -> str:
     return f"{namespace.rstrip('/')}/{node}"
 
 
-class StampedCdr:
-    """A JointState's CDR built ahead of the deadline; ``stamped`` writes the stamp in."""
+def _offset_of(payload: bytes, values: np.ndarray) -> int:
+    """Where the float64 block ``values`` sits in ``payload`` (it must be there once)."""
+    raw = values.astype("<f8").tobytes()
+    at = payload.find(raw)
+    if at < 0 or payload.find(raw, at + 1) >= 0:
+        raise RuntimeError("cannot locate a float64 block in the CDR")
+    return at
+
+
+class JointStateCdr:
+    """A JointState's CDR as a template: rosbags serialises it once; per tick the positions,
+    velocities (``encode``) and the header stamp (``stamped``) are written into it in place.
+    Same bytes as rosbags' (checked at construction), a few microseconds instead of ~15."""
 
     def __init__(self, names):
         self.names = list(names)
-        self._buf = bytearray()
+        n = len(self.names)
+        probe_p = 1.0 / 3.0 + np.arange(n)  # distinct values, found by their bytes
+        probe_v = -1.0 / 7.0 - np.arange(n)
+        probe = ros2.encode_cdr(ros2.joint_state(self.names, probe_p, probe_v, stamp_ns=0),
+                                ros2.JOINT_STATE)
+        self._buf = bytearray(ros2.encode_cdr(
+            ros2.joint_state(self.names, np.zeros(n), np.zeros(n), stamp_ns=0),
+            ros2.JOINT_STATE))
+        self._pos = np.frombuffer(self._buf, "<f8", n, _offset_of(probe, probe_p))
+        self._vel = np.frombuffer(self._buf, "<f8", n, _offset_of(probe, probe_v))
+        rng = np.random.default_rng(0)
+        p, v, stamp = rng.normal(size=n), rng.normal(size=n), 1_700_000_000_123_456_789
+        self.encode(p, v)
+        if self.stamped(stamp) != ros2.encode_cdr(ros2.joint_state(self.names, p, v, stamp),
+                                                  ros2.JOINT_STATE):
+            raise RuntimeError("the JointState template does not match rosbags' CDR")
 
     def encode(self, position: np.ndarray, velocity: np.ndarray) -> None:
-        self._buf = bytearray(ros2.encode_cdr(
-            ros2.joint_state(self.names, position, velocity, stamp_ns=0), ros2.JOINT_STATE))
+        self._pos[:] = position
+        self._vel[:] = velocity
 
     def stamped(self, stamp_ns: int) -> bytes:
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
@@ -163,15 +190,23 @@ class StampedCdr:
         return bytes(self._buf)
 
 
-def _check_stamp_offset() -> None:
-    """The stamp really is where ``StampedCdr`` writes it (guards a rosbags layout change)."""
-    cdr = StampedCdr(["a"])
-    cdr.encode(np.zeros(1), np.zeros(1))
-    stamp = 1_700_000_000_123_456_789
-    direct = ros2.encode_cdr(ros2.joint_state(["a"], [0.0], [0.0], stamp_ns=stamp),
-                             ros2.JOINT_STATE)
-    if cdr.stamped(stamp) != direct:
-        raise RuntimeError("the JointState CDR layout is not the one StampedCdr patches")
+class Float64ArrayCdr:
+    """A one-dimensional ``Float64MultiArray`` of fixed size as a template (as above)."""
+
+    def __init__(self, size: int):
+        probe_v = 1.0 / 3.0 + np.arange(size)
+        probe = ros2.encode_cdr(ros2.float64_multi_array(probe_v), ros2.FLOAT64_MULTI_ARRAY)
+        self._buf = bytearray(ros2.encode_cdr(ros2.float64_multi_array(np.zeros(size)),
+                                              ros2.FLOAT64_MULTI_ARRAY))
+        self._data = np.frombuffer(self._buf, "<f8", size, _offset_of(probe, probe_v))
+        v = np.random.default_rng(1).normal(size=size)
+        if self.encode(v) != ros2.encode_cdr(ros2.float64_multi_array(v),
+                                             ros2.FLOAT64_MULTI_ARRAY):
+            raise RuntimeError("the Float64MultiArray template does not match rosbags' CDR")
+
+    def encode(self, values: np.ndarray) -> bytes:
+        self._data[:] = values
+        return bytes(self._buf)
 
 
 # -- the bridge --------------------------------------------------------------------------------
@@ -180,7 +215,6 @@ class Ros2Bridge:
     both ways and ``/joint_states`` as a controller."""
 
     def __init__(self, node: StreamNode):
-        _check_stamp_offset()
         s = node.settings
         self._node = node
         self.arm = arm = node.arm
@@ -191,7 +225,9 @@ class Ros2Bridge:
         self.description, self.description_dir = robot_description(arm, s.ros2_cache_dir
                                                                    or None)
         self.ros = rn = ros2.Ros2Node(node.session, self.domain_id, NODE_NAME, base)
-        tick = dict(congestion_control=zenoh.CongestionControl.DROP, express=True)
+        # rmw_zenoh's choices for these QoS: DROP, not express (batched by Zenoh's tx thread;
+        # express puts had a 10x worse p99 in the stream at 1 kHz, benchmarks/ros2_stream.py)
+        tick = dict(congestion_control=zenoh.CongestionControl.DROP, express=False)
         self._pub_joints = rn.publisher(f"{base}/joint_setpoints", ros2.JOINT_STATE, **tick)
         self._pub_actuators = rn.publisher(f"{base}/actuator_setpoints", ros2.JOINT_STATE,
                                            **tick)
@@ -202,8 +238,9 @@ class Ros2Bridge:
         self._pub_description = rn.publisher("/robot_description", ros2.STRING, ros2.LATCHED)
         self.estop_topic = f"{base}/estop"
         self._pub_estop = rn.publisher(self.estop_topic, ros2.BOOL, ros2.LATCHED)
-        self._joints = StampedCdr(arm.joint_names)
-        self._actuators = StampedCdr(arm.actuator_names)
+        self._joints = JointStateCdr(arm.joint_names)
+        self._actuators = JointStateCdr(arm.actuator_names)
+        self._forward = Float64ArrayCdr(arm.dof)
         self._forward_cdr = b""
         self._prepared: Setpoint | None = None
         # controller arbitration (all under node.lock)
@@ -242,8 +279,7 @@ class Ros2Bridge:
             self._joints.encode(sp.joints, sp.joint_velocity)
             self._actuators.encode(sp.actuators, sp.actuator_velocity)
             if self._pub_forward is not None:
-                self._forward_cdr = ros2.encode_cdr(ros2.float64_multi_array(sp.joints),
-                                                    ros2.FLOAT64_MULTI_ARRAY)
+                self._forward_cdr = self._forward.encode(sp.joints)
             self._prepared = sp
         self._prepare_s.append(time.perf_counter() - t0)
 
