@@ -10,7 +10,7 @@ topics itself. What goes on the wire, from rmw_zenoh's ``docs/design.md`` and it
   <type hash>``, e.g. ``0/chatter/std_msgs::msg::dds_::String_/RIHS01_df66...``.
 * **Payload**: CDR, little endian, behind the 4-byte encapsulation header ``00 01 00 00``
   (serialised here by ``rosbags``, whose Jazzy type store also gives the RIHS01 hashes).
-* **Attachment**, mandatory (rmw_zenoh drops samples without one), written with zenoh-ext's
+* **Attachment**, mandatory (rmw_zenoh drops samples without one), in zenoh-ext's
   serializer: int64 sequence number (from 1, per publisher), int64 source timestamp (ns since
   the UNIX epoch), the 16-byte publisher GID as a sequence (a 1-byte length 16, then the bytes):
   33 bytes, all little endian. Older layouts, not written here but read by
