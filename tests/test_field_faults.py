@@ -255,7 +255,7 @@ def test_elbow_targets_next_to_the_ends_are_flown_and_outside_refused():
             r = stack.post("/api/elbow", json={"elbow": z})
             assert r.status_code == 200, (tol, r.text)
             stack.wait(stack.at_rest, 30, f"the elbow {tol} inside an end")
-            joints, actuators = stack.rec.snapshot()
+            joints, _ = stack.rec.snapshot()
             Q = np.array([m["position"] for m in joints])
             assert abs(arm.elbow(Q[-1]) - z) < 1e-6, tol  # flown to the end, not stopped short
             assert np.abs(arm.fk(Q) - T).max() < 1e-8  # the tool held all the way
