@@ -36,11 +36,13 @@ def free_port() -> int:
 def shoot(robot: str, out: Path) -> Path:
     http = free_port()
     exe = str(Path(sys.executable).with_name("hydroarm"))
+    token = "screenshots-" + os.urandom(8).hex()
     proc = subprocess.Popen([exe, "serve", "--robot", robot, "--port", str(http),
-                             "--viser-port", str(free_port()), "--zenoh-listen",
-                             f"tcp/127.0.0.1:{free_port()}"],
+                             "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--token", token],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{http}"
+    api = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"},
+                       trust_env=False)
     try:
         for _ in range(200):
             try:
@@ -49,13 +51,15 @@ def shoot(robot: str, out: Path) -> Path:
             except (httpx.HTTPError, ValueError):
                 pass
             time.sleep(0.05)
-        home = httpx.get(f"{url}/api/robot").json()["home"]
+        home = api.get("/api/robot").json()["home"]
+        lease = {"X-Hydroarm-Lease": api.post("/api/control", json={
+            "holder": "screenshot script"}).json()["lease"]}
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1500, "height": 900})
-            page.goto(url + "/")
+            page.goto(f"{url}/?token={token}")
             frame = page.frame_locator("#viewer")
-            frame.get_by_role("button", name="Take control").click(timeout=30_000)
+            frame.get_by_role("button", name="Take control").wait_for(timeout=30_000)
             # a move in progress: the solid commanded arm leads the translucent measured ghost
             time.sleep(6.0)  # first frames through SwiftShader are slow
             close = frame.locator(".mantine-Notification-closeButton")
@@ -65,17 +69,18 @@ def shoot(robot: str, out: Path) -> Path:
             q[0] += 0.35
             q[1] += 0.15
             for target in (q, home):
-                r = httpx.post(f"{url}/api/target", json={"joints": target})
+                r = api.post("/api/target", json={"joints": target}, headers=lease)
                 r.raise_for_status()
                 time.sleep(3.0)
             q[0] -= 0.7
-            httpx.post(f"{url}/api/target", json={"joints": q}).raise_for_status()
+            api.post("/api/target", json={"joints": q}, headers=lease).raise_for_status()
             time.sleep(0.6)
             path = out / f"console_{robot}.png"
             page.screenshot(path=str(path))
             browser.close()
         return path
     finally:
+        api.close()
         proc.send_signal(signal.SIGINT)
         try:
             proc.wait(timeout=10)
