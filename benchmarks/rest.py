@@ -16,7 +16,9 @@ The in-process solver on the same poses (``arm.ik``, ``arm.ik_batch`` in this pr
 printed beside them, so that the HTTP + JSON share is visible. Request bodies are encoded
 before timing; responses are read but not decoded while timed (one of each is decoded and
 checked against ``arm.fk`` first). The stream's own late-tick counter is read before and after
-every case: REST load shares the server's cores and GIL with the 100 Hz stream.
+every case: REST load shares the machine's cores with the 100 Hz stream (not its interpreter:
+the stream runs in a process of its own). The server CPU column is the front process (REST),
+which is where the requests are served.
 
 Run from the repository root::
 
@@ -157,7 +159,7 @@ def check_answers(arm: Robot, client: httpx.Client, poses: Poses, batch: bytes, 
     return facts, problems
 
 
-def run_case(url: str, case: Case, clients: int) -> dict[str, Any]:
+def run_case(url: str, token: str, case: Case, clients: int) -> dict[str, Any]:
     """``clients`` threads, one connection each, until the case's limits; per-call latencies."""
     lock = threading.Lock()
     issued = [0]
@@ -183,7 +185,7 @@ def run_case(url: str, case: Case, clients: int) -> dict[str, Any]:
             return n
 
     def worker() -> None:
-        with http_client(url, timeout=120.0) as client:
+        with http_client(url, timeout=120.0, token=token) as client:
             client.get("/healthz")  # open the connection before the clock starts
             start.wait()
             while (n := take()) is not None:
@@ -290,8 +292,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     10000: Limits(seconds, 6 if args.quick else 40, 2 if args.quick else 3)}
     info = machine()
     print_machine("hydroarm REST benchmark", info)
-    print(f"server: hydroarm serve --robot {ROBOT} --no-console --rate {RATE_HZ:g} (stream and "
-          "built-in simulator running);\nclients: threads in this process, one keep-alive "
+    print(f"server: hydroarm serve --robot {ROBOT} --no-console --rate {RATE_HZ:g} (stream "
+          "process and built-in simulator running; HYDROARM_TOKEN set, the clients send it as "
+          "Authorization: Bearer);\nclients: threads in this process, one keep-alive "
           f"httpx connection each; per case at most {seconds:g} s (once a minimum is done) "
           "and a fixed number of calls.\n")
 
@@ -311,13 +314,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     server = Server(RATE_HZ, ROBOT)
     try:
         server.start()
-        with http_client(server.url, timeout=120.0) as client:
+        with server.client(timeout=120.0) as client:
             facts, problems = check_answers(arm, client, poses, bodies[1000][0], 1000)
             for case in cases:
                 for c in CLIENTS:
                     before = stream_stats(client)
                     cpu = CpuMeter(server.pid)
-                    r = run_case(server.url, case, c)
+                    r = run_case(server.url, server.token, case, c)
                     r["server_cpu_pct"] = cpu.percent()
                     after = stream_stats(client)
                     r["stream_late_ticks"] = after["late_ticks"] - before["late_ticks"]
@@ -337,7 +340,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         server.stop()
     ref = in_process(arm, poses, sizes, 2000 if not args.quick else 200, 3)
 
-    print("\nThroughput (ms are per call, as each client sees it; CPU % of one core):")
+    print("\nThroughput (ms are per call, as each client sees it; srv CPU: the front process, "
+          "% of one core):")
     head = (f"{'case':24} {'clients':>7} {'calls':>6} {'err':>4} {'calls/s':>9} {'poses/s':>10} "
             f"{'p50 ms':>8} {'p90 ms':>8} {'p99 ms':>8} {'req kB':>7} {'resp kB':>8} "
             f"{'srv CPU':>7} {'late':>5}")

@@ -1,30 +1,55 @@
-"""Setpoint-stream benchmark: rate, jitter, loss and target latency of ``hydroarm serve``.
+"""Setpoint stream under load: hydroarm's stream process against a bare Python publisher.
 
-For each rate (default 100 Hz and 1000 Hz) it starts ``hydroarm serve --no-console`` as a
-subprocess and subscribes to ``setpoint/joints`` and ``setpoint/actuators`` from this process
-(another Zenoh peer, over TCP on 127.0.0.1). Over the window it measures:
+The question (issue 7, part A): at 1 kHz, with four clients loading ``/api/ik`` and
+``/api/target`` and a console client connected, is the p99 inter-arrival jitter below 0.5 ms
+and within 1.5x of a bare Python publisher measured under the same load in the same run, with
+no skipped tick over 60 s; and at 100 Hz under that load, is no tick more than half a period
+late? And what does the idle dashboard cost?
 
-* the delivered rate and the inter-arrival jitter ``|inter-arrival - 1/rate|`` (p50/p99/max),
-  and the same for the publisher's own ``stamp_ns`` (its scheduling, before transport);
-* loss: gaps in ``seq`` on each key, and seqs present on one key but not the other;
-* schedule slips: ticks the server did not publish because it fell behind;
-* target-to-first-setpoint latency: every 0.5 s a POST /api/target alternating between home
-  and home + 0.05 rad on the wrist roll (the arm is at rest before each one); the time from
-  just before the HTTP call to the arrival of the first setpoint that moves toward the new
-  target; and the HTTP round trip of /api/target on its own;
-* the server process's CPU use.
+Per rate (default 100 and 1000 Hz) three measurements, one after the other in one run:
 
-The peer in the same run: a bare Python Zenoh publisher (a few lines spawned with
-``sys.executable -c``) publishing the same JSON, two messages per tick, at 1 kHz with
-``time.sleep`` scheduling, once with plain sleep and once with the sleep-then-spin that
-hydroarm uses. It shows how much of the jitter is Python + Zenoh on this machine, and how much
-is hydroarm.
+1. **hydroarm**: ``hydroarm serve --rate R`` (console on, built-in simulator; its stream
+   process takes the last CPU and SCHED_FIFO 50 if permitted, as it does by default), a
+   console client on the 3D view, the four load clients, and the subscriber on
+   ``hydroarm/hrm7/setpoint/{joints,actuators}``. Before the load starts, the same serve is
+   measured at rest without load (``--rest-seconds``, default 20 s): what the load changes.
+2. **bare publisher, stream's treatment**: a second ``hydroarm serve`` under the same console
+   client and load, but ``--rate 100 --stream-cpu 0 --stream-scheduling none``: its own stream
+   (it must run: it answers /api/target) slowed and moved off the last CPU without real-time
+   priority, so that the bare publisher has that CPU as hydroarm's stream had it. The
+   publisher (``_roles.publisher``: hydroarm's two payload templates, its QoS, its tick
+   schedule, no motion computed) runs with the stream's scheduling code
+   (``hydroarm.stream.process.apply_scheduling``: the last CPU, SCHED_FIFO 50, 1 ns timer
+   slack, plain sleeps) on ``hydroarm-bench/baseline/...``.
+3. **bare publisher, default scheduling**: the same, right after, on the same serve and load.
+
+The publishers are not run concurrently: two SCHED_FIFO publishers on one CPU delay each
+other by whole ticks (hydroarm's tick computes ~0.4 ms), which would measure the sharing, not
+either publisher.
+
+Measured at the subscriber, a separate process standing in for the controller (SCHED_FIFO 50
+and 1 ns timer slack if permitted, pinned to the first CPU: a real controller is another
+machine, and an unpinned real-time subscriber would hold the publisher's CPU with equal
+priority; arrivals by ``time.perf_counter_ns``): the
+delivered rate; the inter-arrival jitter ``|inter-arrival - 1/rate|`` p50/p99/max; the same for
+the publisher's own ``stamp_ns`` (its scheduling, before transport); late ticks (an arrival
+more than half a period after its tick's time: ``arrival - seq/rate``, against the best of the
+window); skipped ticks (gaps in ``seq``, which counts scheduled ticks). And per process CPU.
+
+The load: four client processes on loopback, each one keep-alive httpx connection: two post
+``/api/ik`` (one pose) back to back; two post ``/api/target`` with the lease, alternating
+between two nearby joint targets, one every 20 ms each (so the arm keeps moving).
+
+The idle dashboard: ``serve`` at 100 Hz with the simulator and the console client connected,
+nothing commanded, per process (front, stream, sim), before the 100 Hz load starts.
 
 Run from the repository root::
 
-    python benchmarks/stream.py            # 100 Hz and 1 kHz, 60 s each, plus the baselines
-    python benchmarks/stream.py --quick    # ~5 s each
-    python benchmarks/stream.py --json     # also print one JSON object as the last line
+    python benchmarks/stream.py               # 100 Hz and 1 kHz, 60 s per measurement (~9 min)
+    python benchmarks/stream.py --quick       # 5 s per measurement (~2 min)
+    python benchmarks/stream.py --rates 1000 --seconds 20
+    python benchmarks/stream.py --browser     # the console client is headless Chromium
+    python benchmarks/stream.py --json        # also one JSON object as the last line
 
 Exit status 0 when every measurement ran (targets met or not), 1 if one could not run.
 """
@@ -32,582 +57,598 @@ Exit status 0 when every measurement ran (targets met or not), 1 if one could no
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
-import zenoh
 
 from _common import (
-    CpuMeter,
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    CpuMeters,
+    RealtimeWatch,
     Server,
-    describe_exit,
+    console_clients,
+    descendants,
     fmt,
-    free_port,
-    http_client,
     loadavg,
     machine,
+    new_tab_id,
     print_machine,
     restore_sigint,
     stats,
+    take_lease,
+    viser_subprotocol,
+    wait_for,
 )
+from _roles import Child
 from hydroarm import bus, load_robot
+from hydroarm.kinematics.rotations import matrix_to_quat
 
 ROBOT = "hrm7"
-#: Target: at 1 kHz, p99 inter-arrival jitter below this (ms) and no loss over 60 s.
 TARGET_RATE_HZ = 1000.0
 TARGET_JITTER_P99_MS = 0.5
+TARGET_RATIO = 1.5
 TARGET_SECONDS = 60.0
-#: Wrist roll: the fastest joint, and a rotary actuator of its own (nothing else moves).
-STEP_JOINT = 6
-STEP_RAD = 0.05
-COMMAND_PERIOD_S = 0.5
-WARMUP_S = 1.0
+LATE_RATE_HZ = 100.0
 BASELINE_PREFIX = "hydroarm-bench/baseline"
-
-#: The peer: a bare Zenoh publisher, same QoS and payloads as hydroarm's stream, nothing else.
-BASELINE_SRC = r"""
-import json, sys, time, zenoh
-endpoint, rate, spin, limit_s = sys.argv[1], float(sys.argv[2]), sys.argv[3] == "spin", float(
-    sys.argv[4])
-templates = json.loads(sys.argv[5])
-cfg = zenoh.Config()
-cfg.insert_json5("mode", '"peer"')
-cfg.insert_json5("scouting/multicast/enabled", "false")
-cfg.insert_json5("listen/endpoints", json.dumps([endpoint]))
-s = zenoh.open(cfg)
-qos = dict(encoding=zenoh.Encoding.APPLICATION_JSON, priority=zenoh.Priority.REAL_TIME,
-           congestion_control=zenoh.CongestionControl.BLOCK, express=True)
-pubs = [(s.declare_publisher(k, **qos), m) for k, m in templates.items()]
-dt, seq = 1.0 / rate, 0
-t = time.perf_counter()
-end = t + limit_s
-try:
-    while t < end:
-        t += dt
-        if spin:
-            while True:
-                r = t - time.perf_counter()
-                if r <= 0:
-                    break
-                time.sleep(r - 0.0004 if r > 0.0006 else 0)
-        else:
-            r = t - time.perf_counter()
-            if r > 0:
-                time.sleep(r)
-        seq += 1
-        stamp = time.time_ns()
-        for pub, m in pubs:
-            m["seq"], m["stamp_ns"] = seq, stamp
-            pub.put(json.dumps(m, separators=(",", ":")).encode())
-except KeyboardInterrupt:
-    pass
-finally:
-    s.close()
-"""
+TARGET_PERIOD_S = 0.02  # each /api/target client: one target every 20 ms
+TARGET_STEP_RAD = 0.03  # the second target: home + this on every joint (clipped to limits)
+WARMUP_S = 2.0
+#: The serve that hosts the bare publisher's runs: its own stream slow and off the last CPU.
+BASELINE_SERVE = ("--stream-cpu", "0", "--stream-scheduling", "none")
+BASELINE_SERVE_RATE = 100.0
 
 
-@dataclass
-class Recorder:
-    """Arrivals on a set of keys: (perf_counter_ns, time_ns, payload), appended in callbacks."""
+# -- the rig: serve, console client, load ----------------------------------------------------
+class Rig:
+    """One ``hydroarm serve`` with a console client and (when started) the four load clients."""
 
-    keys: dict[str, str]  # short name -> key expression
-    rx: dict[str, list[tuple[int, int, bytes]]] = field(default_factory=dict)
+    def __init__(self, rate: float, work: Path, name: str, browser: Any = None,
+                 extra: Sequence[str] = ()):
+        self.work = work
+        self.name = name
+        self.server = Server(rate, ROBOT, work, extra=extra, console=True, name=name)
+        self.browser = browser
+        self.console: Child | None = None
+        self.page = None
+        self.load: list[Child] = []
+        self.others: list[Child] = []
+        self.lease: str | None = None
+        self.result: dict[str, Any] = {}
 
-    def __post_init__(self) -> None:
-        self.rx = {name: [] for name in self.keys}
+    def child(self, role: str, tag: str, **args: Any) -> Child:
+        """A role process that ``stop()`` ends if the caller did not."""
+        ch = Child(role, self.work / f"{tag}.json", self.work / f"{tag}.log", **args)
+        self.others.append(ch)
+        return ch
 
-    def subscribe(self, session: zenoh.Session) -> list[zenoh.Subscriber]:
-        subs = []
-        for name, key_expr in self.keys.items():
-            sink = self.rx[name]
+    def stop_load(self) -> None:
+        """Ask the load clients to stop (they write what they did); ``stop()`` collects it."""
+        for ch in self.load:
+            if ch.proc.poll() is None:
+                ch.proc.send_signal(signal.SIGINT)
 
-            def cb(sample: zenoh.Sample, sink: list = sink) -> None:
-                sink.append((time.perf_counter_ns(), time.time_ns(), sample.payload.to_bytes()))
+    def start(self) -> Rig:
+        self.server.start(timeout=60)
+        self.procs = self.server.processes()
+        self._attach_console()
+        return self
 
-            subs.append(session.declare_subscriber(key_expr, cb))
-        return subs
+    def _attach_console(self) -> None:
+        s = self.server
+        with s.client() as c:
+            if self.browser is None:
+                self.console = Child("console", self.work / f"{self.name}-console.json",
+                                     self.work / f"{self.name}-console.log", port=s.http_port,
+                                     tab=new_tab_id(), token=s.token,
+                                     subprotocol=viser_subprotocol())
+                self.console.wait_ready(60)
+            else:
+                self.page = self.browser.new_context(viewport={"width": 1100, "height": 760}
+                                                     ).new_page()
+                self.page.goto(f"{s.url}/?token={s.token}")
+            wait_for(lambda: console_clients(c) >= 1, 60, "the console client to connect")
 
-    def wait_first(self, timeout: float) -> bool:
-        """True once every key has delivered a message."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if all(self.rx.values()):
-                return True
-            time.sleep(0.01)
-        return False
+    def console_pids(self) -> list[int]:
+        if self.console is not None:
+            return [self.console.pid]
+        ours = {p for ch in self.load for p in (ch.pid,)}
+        return [p for p in descendants(os.getpid()) if p not in ours
+                and p not in descendants(self.server.pid) and p != self.server.pid
+                and not self._is_role(p)]
 
-    def last(self, name: str) -> dict:
-        return json.loads(self.rx[name][-1][2])
+    def _is_role(self, pid: int) -> bool:
+        from _common import cmdline
 
+        return "_roles.py" in cmdline(pid)
 
-@dataclass
-class Command:
-    """One POST /api/target and what came of it."""
+    def start_load(self) -> None:
+        arm = load_robot(ROBOT)
+        s = self.server
+        with s.client() as c:
+            self.lease = take_lease(c, "stream benchmark load")
+        home = np.asarray(arm.home, dtype=float)
+        lo, hi = arm.joint_limits.T
+        other = np.clip(home + TARGET_STEP_RAD, lo, hi)
+        T = arm.fk(home)
+        pose = {"pose": {"position": T[:3, 3].tolist(),
+                         "quaternion": matrix_to_quat(T[:3, :3]).tolist()}, "elbow": None}
+        targets = [{"joints": home.tolist()}, {"joints": other.tolist()}]
+        for i in range(2):
+            self.load.append(Child("load", self.work / f"{self.name}-ik{i}.json",
+                                   self.work / f"{self.name}-ik{i}.log", url=s.url,
+                                   token=s.token, path="/api/ik", bodies=[pose]))
+        for i in range(2):
+            self.load.append(Child("load", self.work / f"{self.name}-target{i}.json",
+                                   self.work / f"{self.name}-target{i}.log", url=s.url,
+                                   token=s.token, lease=self.lease, path="/api/target",
+                                   bodies=targets[i:] + targets[:i], period_s=TARGET_PERIOD_S))
+        for ch in self.load:
+            ch.wait_ready(60)
 
-    target: list[float]
-    t_before_ns: int
-    t_after_ns: int
-    status: int
-    at_rest: bool
-    seq_at_return: int
-    direction: float = 0.0
-    latency_ms: float | None = None
-    ticks_after_reply: int | None = None
+    def stop(self) -> dict[str, Any]:
+        """Stop everything; what the load clients and the console client reported."""
+        for ch in self.others:
+            ch.stop()
+        out: dict[str, Any] = {"load": [ch.stop() for ch in self.load]}
+        if self.console is not None:
+            out["console"] = self.console.stop()
+        if self.page is not None:
+            with contextlib.suppress(Exception):
+                self.page.context.close()
+        self.server.stop()
+        out["exit_code"] = self.server.returncode
+        out["log_findings"] = self.server.log_findings()
+        out["log"] = str(self.server.log_path)
+        return out
 
-
-def subscriber_session(endpoint: str) -> zenoh.Session:
-    """A Zenoh peer in this process, connected to ``endpoint`` only (loopback)."""
-    return zenoh.open(bus.session_config(listen=[], connect=[endpoint]))
-
-
-def window(rows: list[tuple[int, int, bytes]], t0: int, t1: int) -> list[tuple[int, int, bytes]]:
-    return [r for r in rows if t0 <= r[0] <= t1]
-
-
-def seq_gaps(seqs: np.ndarray) -> tuple[int, int]:
-    """(missing seqs, out-of-order or duplicated arrivals) in arrival order."""
-    if seqs.size < 2:
-        return 0, 0
-    d = np.diff(seqs)
-    return int(np.sum(d[d > 1] - 1)), int(np.sum(d <= 0))
-
-
-def analyse_stream(rec: Recorder, t0: int, t1: int, rate: float, joints: str, actuators: str
-                   ) -> dict[str, Any]:
-    """Rate, jitter, loss and one-way latency of the messages that arrived in [t0, t1]."""
-    dt_ms = 1000.0 / rate
-    jw = window(rec.rx[joints], t0, t1)
-    aw = window(rec.rx[actuators], t0, t1)
-    if len(jw) < 3:
-        return {"messages": len(jw), "error": "fewer than 3 messages in the window"}
-    arr = np.array([r[0] for r in jw], dtype=np.int64)
-    wall = np.array([r[1] for r in jw], dtype=np.int64)
-    msgs = [json.loads(r[2]) for r in jw]
-    seq = np.array([m["seq"] for m in msgs], dtype=np.int64)
-    stamp = np.array([m["stamp_ns"] for m in msgs], dtype=np.int64)
-    amsgs = [json.loads(r[2]) for r in aw]
-    aseq = np.array([m["seq"] for m in amsgs], dtype=np.int64)
-    astamp = {m["seq"]: m["stamp_ns"] for m in amsgs}
-
-    inter = np.diff(arr) / 1e6
-    jitter = np.abs(inter - dt_ms)
-    pub_jitter = np.abs(np.diff(stamp) / 1e6 - dt_ms)
-    one_way = (wall - stamp) / 1e6
-    missing_j, disorder_j = seq_gaps(seq)
-    missing_a, disorder_a = seq_gaps(aseq)
-    # Seqs on one key and not the other, inside the range both cover.
-    lo, hi = (max(seq.min(), aseq.min()), min(seq.max(), aseq.max())) if aseq.size else (0, -1)
-    sj = {int(s) for s in seq if lo <= s <= hi}
-    sa = {int(s) for s in aseq if lo <= s <= hi}
-    stamp_mismatch = sum(1 for m in msgs if m["seq"] in astamp
-                         and astamp[m["seq"]] != m["stamp_ns"])
-    span_ticks = (stamp[-1] - stamp[0]) / (1e9 / rate)
-    slips = max(0, round(span_ticks) - int(seq[-1] - seq[0]))
-    modes: dict[str, int] = {}
-    for m in msgs:
-        modes[m["mode"]] = modes.get(m["mode"], 0) + 1
-    return {
-        "window_s": (t1 - t0) / 1e9,
-        "messages": len(jw), "actuator_messages": len(aw),
-        "delivered_hz": (len(arr) - 1) / ((arr[-1] - arr[0]) / 1e9),
-        "delivered_fraction": len(jw) / ((t1 - t0) / 1e9 * rate),
-        "jitter_ms": stats(jitter), "publish_jitter_ms": stats(pub_jitter),
-        "inter_arrival_ms": stats(inter),
-        "late_arrivals": int(np.sum(inter > 1.5 * dt_ms)),
-        "arrival_gaps_over_2T": int(np.sum(inter > 2 * dt_ms)),
-        "one_way_ms": stats(one_way),
-        "missing_joints": missing_j, "missing_actuators": missing_a,
-        "disorder_joints": disorder_j, "disorder_actuators": disorder_a,
-        "only_joints": len(sj - sa), "only_actuators": len(sa - sj),
-        "stamp_mismatch": stamp_mismatch, "schedule_slips": slips, "modes": modes,
-    }
+    def stream_state(self) -> dict[str, Any]:
+        with self.server.client() as c:
+            return c.get("/api/state").json()["stream"]
 
 
-def measure_latency(rec: Recorder, commands: list[Command], joint: int) -> None:
-    """Fill each command's latency: first setpoint after the call moving toward its target."""
-    rows = rec.rx["joints"]
-    arr = np.array([r[0] for r in rows], dtype=np.int64)
-    cache: dict[int, dict] = {}
-
-    def msg(i: int) -> dict:
-        if i not in cache:
-            cache[i] = json.loads(rows[i][2])
-        return cache[i]
-
-    for c in commands:
-        if c.status != 200 or not c.at_rest:
-            continue
-        i = int(np.searchsorted(arr, c.t_before_ns, side="right"))
-        if i == 0 or i >= len(rows):
-            continue
-        c.direction = float(np.sign(c.target[joint] - msg(i - 1)["position"][joint]))
-        limit = c.t_before_ns + 2_000_000_000
-        while i < len(rows) and arr[i] <= limit:
-            m, prev = msg(i), msg(i - 1)
-            step = (m["position"][joint] - prev["position"][joint]) * c.direction
-            if m["mode"] == "track" and step > 0:
-                c.latency_ms = (arr[i] - c.t_before_ns) / 1e6
-                c.ticks_after_reply = int(m["seq"] - c.seq_at_return)
-                break
-            i += 1
-
-
-def drive_targets(rec: Recorder, client: httpx.Client, home: np.ndarray, until_ns: int,
-                  rate: float, rng: np.random.Generator) -> list[Command]:
-    """About every COMMAND_PERIOD_S, once the arm is at rest, POST the other of the two targets.
-
-    Each call is shifted by a random fraction of two ticks, so that the calls sample every
-    phase of the server's tick (a fixed period would hit the same phase every time).
-    """
-    targets = [home.copy(), home.copy()]
-    targets[1][STEP_JOINT] += STEP_RAD
-    commands: list[Command] = []
-    k = 1
-    next_ns = time.perf_counter_ns() + int(0.1e9)
-    while True:
-        now = time.perf_counter_ns()
-        if now < next_ns:
-            time.sleep(min((next_ns - now) / 1e9, 0.05))
-            continue
-        if next_ns > until_ns:
-            break
-        rest_deadline = time.monotonic() + 1.5
-        at_rest = False
-        while time.monotonic() < rest_deadline:
-            last = rec.last("joints")
-            if max(abs(v) for v in last["velocity"]) < 1e-12:
-                at_rest = True
-                break
-            time.sleep(0.002)
-        time.sleep(rng.uniform(0.0, 2.0 / rate))
-        q = targets[k % 2]
-        t_before = time.perf_counter_ns()
-        r = client.post("/api/target", json={"joints": q.tolist()})
-        t_after = time.perf_counter_ns()
-        commands.append(Command(q.tolist(), t_before, t_after, r.status_code, at_rest,
-                                int(rec.last("joints")["seq"])))
-        k += 1
-        next_ns += int(COMMAND_PERIOD_S * 1e9)
-        next_ns = max(next_ns, time.perf_counter_ns())
-    return commands
-
-
-def latency_summary(commands: list[Command]) -> dict[str, Any]:
-    lat = [c.latency_ms for c in commands if c.latency_ms is not None]
-    rtt = [(c.t_after_ns - c.t_before_ns) / 1e6 for c in commands]
-    ticks = [c.ticks_after_reply for c in commands if c.ticks_after_reply is not None]
-    return {
-        "commands": len(commands), "accepted": sum(c.status == 200 for c in commands),
-        "refused": [c.status for c in commands if c.status != 200],
-        "not_at_rest": sum(not c.at_rest for c in commands),
-        "measured": len(lat), "latency_ms": stats(lat), "http_rtt_ms": stats(rtt),
-        "ticks_after_reply": stats(ticks),
-    }
-
-
-def run_hydroarm(rate: float, seconds: float, log_dir: Path, seed: int = 0) -> dict[str, Any]:
-    """One ``hydroarm serve`` at ``rate``: stream, latency, CPU, its own stats, its exit."""
-    arm = load_robot(ROBOT)
-    home = np.asarray(arm.home, dtype=float)
-    rec = Recorder({"joints": bus.key(ROBOT, "setpoint/joints"),
-                    "actuators": bus.key(ROBOT, "setpoint/actuators")})
-    server = Server(rate, ROBOT, log_dir)
-    session = None
-    out: dict[str, Any] = {"name": f"hydroarm {rate:g} Hz", "kind": "hydroarm", "rate_hz": rate}
+@contextlib.contextmanager
+def rig(rate: float, work: Path, name: str, browser: Any, extra: Sequence[str] = ()
+        ) -> Iterator[Rig]:
+    r = Rig(rate, work, name, browser, extra)
     try:
-        server.start()
-        out["startup_s"] = server.startup_s
-        session = subscriber_session(server.endpoint)
-        subs = rec.subscribe(session)
-        if not rec.wait_first(10.0):
-            raise RuntimeError("no setpoint arrived within 10 s of subscribing")
-        with http_client(server.url) as client:
-            home = np.asarray(client.get("/api/robot").json()["home"], dtype=float)
-            time.sleep(WARMUP_S)
-            state0 = client.get("/api/state").json()
-            cpu = CpuMeter(server.pid)
-            own = CpuMeter(os.getpid())
-            t0 = time.perf_counter_ns()
-            t1_planned = t0 + int(seconds * 1e9)
-            commands = drive_targets(rec, client, home, t1_planned - int(0.3e9), rate,
-                                     np.random.default_rng(seed))
-            while time.perf_counter_ns() < t1_planned:
-                time.sleep(0.01)
-            t1 = time.perf_counter_ns()
-            out["server_cpu_pct"] = cpu.percent()
-            out["bench_cpu_pct"] = own.percent()
-            state1 = client.get("/api/state").json()
-            out["_samples"] = (rec.last("joints"), rec.last("actuators"))
-        out.update(analyse_stream(rec, t0, t1, rate, "joints", "actuators"))
-        measure_latency(rec, commands, STEP_JOINT)
-        out["target"] = latency_summary(commands)
-        s0, s1 = state0["stream"], state1["stream"]
-        out["server_stats"] = {
-            "ticks": s1["ticks"] - s0["ticks"], "late_ticks": s1["late_ticks"] - s0["late_ticks"],
-            "max_late_ms_since_start": 1000.0 * s1["max_late_s"],
-            "clamps": s1["clamps"] - s0["clamps"],
-            "refused_targets": s1["refused_targets"] - s0["refused_targets"],
-            "measured_rate_hz": state1["measured_rate_hz"],
-            "controller_online": state1["controller_online"]}
-        n_before_stop = len(rec.rx["joints"])
-        server.stop()
-        time.sleep(0.3)
-        tail = [json.loads(r[2]) for r in rec.rx["joints"][n_before_stop:]]
-        last = tail[-1] if tail else rec.last("joints")
-        out["ends_with_hold"] = bool(last["mode"] == "hold"
-                                     and max(abs(v) for v in last["velocity"]) < 1e-9)
-        out["last_mode"] = last["mode"]
-        for s in subs:
-            s.undeclare()
+        yield r.start()
     finally:
-        server.stop()
-        if session is not None:
-            session.close()
-    out["exit_code"] = server.returncode
-    out["stop_s"] = server.stop_s
-    out["log"] = str(server.log_path)
-    out["log_findings"] = server.log_findings()
-    return out
+        r.result = r.stop()
 
 
-def payload_templates(sample_joints: dict, sample_actuators: dict) -> dict[str, dict]:
-    """Real hydroarm messages (same fields, same size) for the baseline to publish."""
-    return {f"{BASELINE_PREFIX}/joints": sample_joints,
-            f"{BASELINE_PREFIX}/actuators": sample_actuators}
+# -- one measurement window ----------------------------------------------------------------
+def keys_of(prefix: str) -> dict[str, str]:
+    """The two setpoint keys under a prefix (hydroarm's: ``hydroarm/<robot>``)."""
+    return {"joints": f"{prefix}/setpoint/joints", "actuators": f"{prefix}/setpoint/actuators"}
 
 
-def run_baseline(rate: float, seconds: float, spin: bool, templates: dict[str, dict],
-                 log_dir: Path) -> dict[str, Any]:
-    """The bare publisher at ``rate``, measured exactly like hydroarm's stream."""
-    import signal
-    import subprocess
+HYDROARM_PREFIX = bus.key(ROBOT, "setpoint/joints").rsplit("/setpoint/", 1)[0]
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    kind = "spin" if spin else "sleep"
-    rec = Recorder({"joints": f"{BASELINE_PREFIX}/joints",
-                    "actuators": f"{BASELINE_PREFIX}/actuators"})
-    log_path = log_dir / f"baseline-{kind}-{rate:g}hz.log"
-    out: dict[str, Any] = {"name": f"baseline {kind} {rate:g} Hz", "kind": f"baseline-{kind}",
-                           "rate_hz": rate}
-    with open(log_path, "wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-c", BASELINE_SRC, endpoint, str(rate), kind,
-             str(seconds + 30.0), json.dumps(templates)],
-            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, process_group=0)
-    session = None
-    try:
-        time.sleep(0.5)
-        session = subscriber_session(endpoint)
-        subs = rec.subscribe(session)
-        if not rec.wait_first(10.0):
-            raise RuntimeError("the baseline publisher delivered nothing within 10 s")
-        time.sleep(WARMUP_S)
-        cpu = CpuMeter(proc.pid)
+
+def window_cpu_groups(r: Rig, publisher: int | None, subscriber: int) -> dict[str, list[int]]:
+    g = {"front": [r.procs["front"]], "stream": [r.procs["stream"]],
+         "sim": [r.procs.get("sim", 0)] if "sim" in r.procs else [],
+         "subscriber": [subscriber], "load clients (4)": [ch.pid for ch in r.load],
+         "console client": r.console_pids(), "benchmark": [os.getpid()]}
+    if publisher is not None:
+        g["bare publisher"] = [publisher]
+    return g
+
+
+def measure(r: Rig, sub: Child, seconds: float, publisher: int | None) -> dict[str, Any]:
+    """Wait for the warm-up, then one window: CPU, times, the stream's own counters."""
+    time.sleep(WARMUP_S)
+    before = r.stream_state()
+    meters = CpuMeters(window_cpu_groups(r, publisher, sub.pid))
+    with RealtimeWatch() as watch:
         t0 = time.perf_counter_ns()
         time.sleep(seconds)
         t1 = time.perf_counter_ns()
-        out["server_cpu_pct"] = cpu.percent()
-        for s in subs:
-            s.undeclare()
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
-        if session is not None:
-            session.close()
-    out.update(analyse_stream(rec, t0, t1, rate, "joints", "actuators"))
-    out["payload_bytes"] = {k.rsplit("/", 1)[1]: len(json.dumps(m, separators=(",", ":")))
-                            for k, m in templates.items()}
-    out["exit_code"] = proc.returncode
-    out["log"] = str(log_path)
+    cpu = meters.percent()
+    after = r.stream_state()
+    delta = {k: after[k] - before[k] for k in ("ticks", "late_ticks", "skipped_ticks")}
+    return {"t0": t0, "t1": t1, "cpu_pct": cpu, "stream_counters": delta,
+            "foreign_realtime": watch.summary(), "loadavg": loadavg(),
+            "stream_max_late_ms_since_start": 1000.0 * after["max_late_s"],
+            "stream_scheduling": after["scheduling"]}
+
+
+def analyse(rx: dict, t0: int, t1: int, rate: float) -> dict[str, Any]:
+    """Rate, jitter, lateness and seq gaps of the messages that arrived in [t0, t1]."""
+    dt_ns = 1e9 / rate
+    dt_ms = 1e3 / rate
+    out: dict[str, Any] = {"window_s": (t1 - t0) / 1e9}
+    per_key = {}
+    for name, d in rx["keys"].items():
+        arr = np.asarray(d["arrival_ns"], dtype=np.int64)
+        sel = (arr >= t0) & (arr <= t1)
+        per_key[name] = (arr[sel], np.asarray(d["seq"], dtype=np.int64)[sel],
+                         np.asarray(d["stamp_ns"], dtype=np.int64)[sel])
+        out[f"unparsed_{name}"] = d["unparsed"]
+    arr, seq, stamp = per_key["joints"]
+    if arr.size < 3:
+        return {**out, "error": f"{arr.size} messages in the window"}
+    inter = np.diff(arr) / 1e6
+    jitter = np.abs(inter - dt_ms)
+    pub_jitter = np.abs(np.diff(stamp) / 1e6 - dt_ms)
+    # Lateness against the tick's own time: arrival - seq * T, relative to the best of the
+    # window (no tick arrives before its time; the best one is on time).
+    lag = (arr - seq * dt_ns).astype(float)
+    late = (lag - lag.min()) / 1e6
+    stamp_lag = (stamp - seq * dt_ns).astype(float)
+    stamp_late = (stamp_lag - stamp_lag.min()) / 1e6
+    gaps = {}
+    for name, (_, s, _) in per_key.items():
+        d = np.diff(s)
+        gaps[name] = int(np.sum(d[d > 1] - 1)) if d.size else 0
+        gaps[f"{name}_disorder"] = int(np.sum(d <= 0)) if d.size else 0
+    out.update({
+        "messages": int(arr.size), "delivered_hz": arr.size / ((t1 - t0) / 1e9),
+        "jitter_ms": stats(jitter), "publish_jitter_ms": stats(pub_jitter),
+        "late_ticks": int(np.sum(late > 0.5 * dt_ms)), "max_late_ms": float(late.max()),
+        "late_at_publish": int(np.sum(stamp_late > 0.5 * dt_ms)),
+        "skipped_ticks": gaps["joints"], "seq_gaps": gaps,
+    })
     return out
 
 
-def print_report(runs: list[dict[str, Any]], seconds: float) -> dict[str, Any]:
-    """The tables, the targets; returns the targets."""
-    print("\nStream, as received by a subscriber in another process (ms; jitter = "
-          "|inter-arrival - 1/rate|):")
-    head = (f"{'run':24} {'msgs':>7} {'rx/s':>8} {'jit p50':>8} {'jit p99':>8} {'jit max':>8} "
-            f"{'pub p99':>8} {'pub max':>8} {'>1.5T':>6} {'lost j/a':>9} {'j!=a':>5} {'slips':>6} "
-            f"{'1way p50':>8} {'1way p99':>8} {'CPU %':>6}")
-    print(head)
-    print("-" * len(head))
-    for r in runs:
-        if "jitter_ms" not in r:
-            print(f"{r['name']:24} {r.get('error', 'no data')}")
+def load_rates(load: list[dict | None], t0: int, t1: int) -> dict[str, Any]:
+    """Calls per second of the /api/ik and /api/target clients inside [t0, t1], and errors."""
+    out = {"ik_per_s": 0.0, "target_per_s": 0.0, "status": {}}
+    for i, d in enumerate(load):
+        if d is None:
             continue
-        j, p, w = r["jitter_ms"], r["publish_jitter_ms"], r["one_way_ms"]
-        print(f"{r['name']:24} {r['messages']:7d} {r['delivered_hz']:8.1f} {fmt(j['p50']):>8} "
-              f"{fmt(j['p99']):>8} {fmt(j['max']):>8} {fmt(p['p99']):>8} {fmt(p['max']):>8} "
-              f"{r['late_arrivals']:6d} {r['missing_joints']:>4d}/{r['missing_actuators']:<4d} "
-              f"{r['only_joints'] + r['only_actuators'] + r['stamp_mismatch']:5d} "
-              f"{r['schedule_slips']:6d} {fmt(w['p50']):>8} {fmt(w['p99']):>8} "
-              f"{fmt(r.get('server_cpu_pct'), '.1f'):>6}")
-    print("  rx/s: delivered setpoint/joints per second; pub p99/max: jitter of the publisher's "
-          "own stamp_ns;\n  >1.5T: inter-arrivals over 1.5 periods; lost j/a: seq gaps on "
-          "joints/actuators; j!=a: seqs on\n  one key only or with different stamps; slips: "
-          "ticks the publisher skipped (fell behind);\n  1way: stamp_ns to arrival "
-          "(time.time_ns, same machine); CPU %: publisher process, of one core.")
+        t = np.asarray(d["done_ns"], dtype=np.int64)
+        n = int(np.sum((t >= t0) & (t <= t1)))
+        out["ik_per_s" if i < 2 else "target_per_s"] += n / ((t1 - t0) / 1e9)
+        for k, v in d["status"].items():
+            out["status"][k] = out["status"].get(k, 0) + v
+    return out
 
-    hyd = [r for r in runs if r["kind"] == "hydroarm" and "target" in r]
-    if hyd:
-        print("\nTarget to first setpoint moving toward it (POST /api/target every "
-              f"{COMMAND_PERIOD_S} s, from rest, joint {STEP_JOINT} +-{STEP_RAD} rad):")
-        head = (f"{'run':24} {'cmds':>5} {'ok':>4} {'meas':>5} {'lat p50':>8} {'lat p99':>8} "
-                f"{'lat max':>8} {'ticks p50':>9} {'http p50':>8} {'http p99':>8}")
-        print(head)
-        print("-" * len(head))
-        for r in hyd:
-            t = r["target"]
-            lat, rtt, tk = t["latency_ms"], t["http_rtt_ms"], t["ticks_after_reply"]
-            print(f"{r['name']:24} {t['commands']:5d} {t['accepted']:4d} {t['measured']:5d} "
-                  f"{fmt(lat['p50']):>8} {fmt(lat['p99']):>8} {fmt(lat['max']):>8} "
-                  f"{fmt(tk['p50'], '.1f'):>9} {fmt(rtt['p50']):>8} {fmt(rtt['p99']):>8}")
-        print("  lat: from just before the HTTP call to the arrival of that setpoint; ticks: "
-              "its seq minus the\n  last seq received when the call returned; http: round "
-              "trip of POST /api/target (keep-alive).")
-        print("\nServer side, over the window (GET /api/state) and at the stop:")
-        for r in hyd:
-            s = r["server_stats"]
-            print(f"  {r['name']:18} ticks {s['ticks']}, late ticks (>T/2) {s['late_ticks']}, "
-                  f"max late since start {s['max_late_ms_since_start']:.2f} ms, clamps "
-                  f"{s['clamps']}, refused {s['refused_targets']}, controller online "
-                  f"{s['controller_online']}")
-            print(f"  {'':18} startup {fmt(r.get('startup_s'), '.2f')} s; SIGINT -> exit "
-                  f"{describe_exit(r['exit_code'])} in {fmt(r.get('stop_s'), '.2f')} s; "
-                  f"last setpoint {r['last_mode']}"
-                  f"{' at rest' if r['ends_with_hold'] else ' NOT at rest/hold'}; "
-                  f"benchmark process CPU {fmt(r.get('bench_cpu_pct'), '.1f')} %")
-            if r["log_findings"]:
-                print(f"    server log {r['log']}: {len(r['log_findings'])} warning/error "
-                      "lines, first:")
-                for ln in r["log_findings"][:4]:
-                    print(f"      {ln[:150]}")
 
-    base = {r["kind"]: r for r in runs if r["kind"].startswith("baseline") and "jitter_ms" in r}
-    kilo = next((r for r in hyd if r["rate_hz"] == TARGET_RATE_HZ and "jitter_ms" in r), None)
-    ratios: dict[str, float] = {}
-    if kilo is not None and base:
-        print("\n1 kHz jitter against the bare publisher (same payloads, same QoS, same run):")
-        for kind, b in base.items():
-            for q in ("p50", "p99"):
-                hb, bb = kilo["jitter_ms"][q], b["jitter_ms"][q]
-                if hb is not None and bb:
-                    ratios[f"{kind} {q}"] = hb / bb
-                    print(f"  {q} hydroarm {hb:.3f} ms vs {b['name']} {bb:.3f} ms -> "
-                          f"{hb / bb:.2f}x")
-    targets: dict[str, Any] = {}
-    if kilo is not None:
-        lost = (kilo["missing_joints"] + kilo["missing_actuators"] + kilo["only_joints"]
-                + kilo["only_actuators"] + kilo["stamp_mismatch"])
-        p99 = kilo["jitter_ms"]["p99"]
-        full = seconds >= TARGET_SECONDS
-        targets = {"jitter_p99_ms": p99, "target_jitter_p99_ms": TARGET_JITTER_P99_MS,
-                   "lost": lost, "window_s": kilo["window_s"], "full_length": full,
-                   "jitter_met": p99 is not None and p99 < TARGET_JITTER_P99_MS,
-                   "no_loss_met": lost == 0}
-        note = "" if full else f" (this run {kilo['window_s']:.0f} s, the target is over 60 s)"
-        print(f"\nTargets at 1 kHz{note}:")
-        print(f"  p99 jitter < {TARGET_JITTER_P99_MS} ms: {p99:.3f} ms  "
-              f"{'met' if targets['jitter_met'] else 'NOT MET'}")
-        slips = kilo["schedule_slips"]
-        print(f"  no loss over {TARGET_SECONDS:.0f} s: {lost} lost/mismatched  "
-              f"{'met' if targets['no_loss_met'] else 'NOT MET'}"
-              + (f" (but {slips} ticks skipped by the publisher)" if slips else ""))
-    targets["ratios_vs_baseline"] = ratios
-    return targets
+def console_rate(c: dict | None) -> dict[str, Any] | None:
+    """Scene messages the console client read, per second over its whole connection."""
+    if not c or not c.get("first_ns"):
+        return None
+    span = (c["end_ns"] - c["first_ns"]) / 1e9
+    return {"frames_per_s": c["frames"] / span, "kB_per_s": c["bytes"] / 1e3 / span}
+
+
+# -- the runs ------------------------------------------------------------------------------
+def run_hydroarm(rate: float, seconds: float, rest_s: float, idle_s: float, work: Path,
+                 browser: Any) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+    """hydroarm's stream at ``rate``: the idle dashboard's CPU (if asked), the stream at rest
+    without load (if asked), then under load."""
+    name = f"hydroarm-{rate:g}"
+    idle = None
+    windows = []
+    with rig(rate, work, name, browser) as r:
+        if idle_s > 0:
+            idle = measure_idle(r, idle_s)
+        sub = r.child("subscriber", f"{name}-sub",
+                      connect=[r.server.endpoint], fifo=True, keys=keys_of(HYDROARM_PREFIX))
+        sub.wait_ready(60)
+        if rest_s > 0:
+            windows.append(({"name": f"hydroarm {rate:g} Hz at rest, no load",
+                             "kind": "hydroarm-rest"}, measure(r, sub, rest_s, None)))
+        r.start_load()
+        windows.append(({"name": f"hydroarm {rate:g} Hz", "kind": "hydroarm"},
+                        measure(r, sub, seconds, None)))
+        r.stop_load()
+        rx = sub.stop()
+    runs = []
+    for res, m in windows:
+        res.update(rate_hz=rate, publisher_scheduling=m["stream_scheduling"], **m)
+        finish(res, r, rx, rate)
+        runs.append(res)
+    return runs, idle
+
+
+def run_bare(rate: float, seconds: float, work: Path, browser: Any) -> list[dict[str, Any]]:
+    """The bare publisher at ``rate``, stream's treatment then default scheduling, on a serve
+    whose own stream runs at 100 Hz off the last CPU, under the same load."""
+    name = f"bare-{rate:g}"
+    runs = []
+    with rig(BASELINE_SERVE_RATE, work, name, browser, BASELINE_SERVE) as r:
+        r.start_load()
+        for sched in ("stream", "default"):
+            tag = f"{name}-{sched}"
+            sub = r.child("subscriber", f"{tag}-sub",
+                        connect=[r.server.endpoint], fifo=True, keys=keys_of(BASELINE_PREFIX))
+            pub = r.child("publisher", f"{tag}-pub",
+                        connect=[r.server.endpoint], sched=sched, rate_hz=rate, robot=ROBOT,
+                        prefix=BASELINE_PREFIX)
+            pub.wait_ready(60)
+            sub.wait_ready(60)
+            m = measure(r, sub, seconds, pub.pid)
+            own = pub.stop()
+            rx = sub.stop()
+            label = "stream's scheduling" if sched == "stream" else "default scheduling"
+            res = {"name": f"bare {rate:g} Hz, {label}", "kind": f"bare-{sched}",
+                   "rate_hz": rate, **m, "publisher_own": own,
+                   "publisher_scheduling": (own or {}).get("scheduling", "?")}
+            runs.append((res, rx))
+        r.stop_load()
+    for res, rx in runs:
+        finish(res, r, rx, rate)
+    return [res for res, _ in runs]
+
+
+def finish(res: dict[str, Any], r: Rig, rx: dict | None, rate: float) -> None:
+    info = r.result
+    res["load"] = load_rates(info["load"], res["t0"], res["t1"])
+    res["console"] = console_rate(info.get("console"))
+    res["serve_exit"] = info["exit_code"]
+    res["log"] = info["log"]
+    res["log_findings"] = info["log_findings"]
+    if rx is None:
+        res["error"] = "the subscriber wrote nothing"
+        return
+    res["subscriber_scheduling"] = rx["scheduling"]
+    res["subscriber_peers"] = rx["peers"]
+    res.update(analyse(rx, res["t0"], res["t1"], rate))
+
+
+def measure_idle(r: Rig, seconds: float) -> dict[str, Any]:
+    """CPU of front, stream and sim with only the console client there, nothing commanded."""
+    time.sleep(1.0)
+    before = r.stream_state()
+    groups = {k: [v] for k, v in r.procs.items()}
+    groups["console client"] = r.console_pids()
+    meters = CpuMeters(groups)
+    time.sleep(seconds)
+    cpu = meters.percent()
+    after = r.stream_state()
+    return {"seconds": seconds, "rate_hz": r.server.rate_hz, "cpu_pct": cpu,
+            "late_ticks": after["late_ticks"] - before["late_ticks"],
+            "skipped_ticks": after["skipped_ticks"] - before["skipped_ticks"],
+            "scheduling": after["scheduling"]}
+
+
+def run_idle_only(seconds: float, work: Path, browser: Any) -> dict[str, Any]:
+    with rig(100.0, work, "idle", browser) as r:
+        return measure_idle(r, seconds)
+
+
+# -- the report ----------------------------------------------------------------------------
+CPU_ROWS = ("front", "stream", "bare publisher", "sim", "subscriber", "load clients (4)",
+            "console client", "benchmark")
+
+
+def print_table(runs: list[dict[str, Any]]) -> None:
+    cols = list(runs)
+    w = 13
+    heads = {"hydroarm-rest": ("hydroarm", "no load"), "hydroarm": ("hydroarm", "loaded"),
+             "bare-stream": ("bare", "stream sch."), "bare-default": ("bare", "default sch.")}
+    for line in range(2):
+        print(("\n" if line == 0 else "") + f"{'':32}"
+              + "".join(f"{heads[r['kind']][line]:>{w}}" for r in cols))
+    rates = [f"{r['rate_hz']:g} Hz" for r in cols]
+    print(f"{'':32}" + "".join(f"{x:>{w}}" for x in rates))
+    print("-" * (32 + w * len(cols)))
+
+    def row(label: str, vals: list[Any]) -> None:
+        print(f"{label:32}" + "".join(f"{v:>{w}}" for v in vals))
+
+    def get(r: dict, *path: str, spec: str = ".3f") -> str:
+        v: Any = r
+        for p in path:
+            if not isinstance(v, dict) or p not in v:
+                return "-"
+            v = v[p]
+        return fmt(v, spec) if isinstance(v, float) else str(v)
+
+    row("window (s)", [get(r, "window_s", spec=".1f") for r in cols])
+    row("delivered (setpoints/s)", [get(r, "delivered_hz", spec=".1f") for r in cols])
+    for q in ("p50", "p99", "max"):
+        row(f"jitter at subscriber {q} (ms)", [get(r, "jitter_ms", q) for r in cols])
+    for q in ("p50", "p99"):
+        row(f"publisher-stamp jitter {q} (ms)", [get(r, "publish_jitter_ms", q) for r in cols])
+    row("late ticks (> T/2) at subscriber", [get(r, "late_ticks") for r in cols])
+    row("  worst lateness (ms)", [get(r, "max_late_ms", spec=".2f") for r in cols])
+    row("late ticks at publish (stamp)", [get(r, "late_at_publish") for r in cols])
+    row("skipped ticks (seq gaps)", [get(r, "skipped_ticks") for r in cols])
+    row("  publisher's own count", [
+        get(r, "stream_counters", "skipped_ticks") if r["kind"].startswith("hydroarm")
+        else get(r, "publisher_own", "skipped_ticks") for r in cols])
+    print("CPU, % of one core:")
+    for name in CPU_ROWS:
+        label = name
+        if name == "stream":
+            label = "stream (hydroarm's)"
+        row(f"  {label}", [fmt(r.get("cpu_pct", {}).get(name), ".1f") for r in cols])
+    row("load: /api/ik calls/s (2 clients)", [get(r, "load", "ik_per_s", spec=".0f")
+                                              for r in cols])
+    row("load: /api/target calls/s (2)", [get(r, "load", "target_per_s", spec=".0f")
+                                          for r in cols])
+    row("console client: scene kB/s read", [get(r, "console", "kB_per_s", spec=".1f")
+                                            for r in cols])
+    print("  (columns 'bare': the serve hosting them runs its own stream at "
+          f"{BASELINE_SERVE_RATE:g} Hz on CPU 0, default scheduling: the 'stream' CPU row)")
+    print("\nScheduling: " + "; ".join(
+        f"{r['name']}: publisher {r.get('publisher_scheduling', '?')}" for r in cols))
+    subs = {r.get("subscriber_scheduling") for r in cols}
+    peers = {r.get("subscriber_peers") for r in cols}
+    print(f"subscriber (separate process): {', '.join(map(str, subs))}; Zenoh peers it is "
+          f"connected to: {', '.join(map(str, peers))} (direct links to each, no routing)")
+    print("other real-time processes on the machine during the windows (not ours; they compete "
+          "for the same CPUs at the same priority):")
+    for r in cols:
+        print(f"  {r['name']}: {r.get('foreign_realtime', '?')}; load average "
+              f"{r.get('loadavg', '?')}")
+    statuses: dict[str, int] = {}
+    for r in cols:
+        for k, v in r.get("load", {}).get("status", {}).items():
+            statuses[k] = statuses.get(k, 0) + v
+    print(f"load answers over all runs (status: count): {statuses}")
+
+
+def print_targets(runs: list[dict[str, Any]], seconds: float) -> dict[str, Any]:
+    def find(kind: str, rate: float) -> dict | None:
+        return next((r for r in runs if r["kind"] == kind and r["rate_hz"] == rate
+                     and "jitter_ms" in r), None)
+
+    verdict: dict[str, Any] = {}
+
+    def say(key: str, ok: bool | None, text: str) -> None:
+        verdict[key] = ok
+        word = "n/a" if ok is None else ("MET" if ok else "NOT MET")
+        print(f"  {word:8} {text}")
+
+    print("\nTargets:")
+    h, b = find("hydroarm", TARGET_RATE_HZ), find("bare-stream", TARGET_RATE_HZ)
+    if h is not None:
+        p99 = h["jitter_ms"]["p99"]
+        say("jitter_p99", p99 < TARGET_JITTER_P99_MS,
+            f"1 kHz p99 jitter {p99:.3f} ms < {TARGET_JITTER_P99_MS} ms")
+        if b is not None:
+            ratio = p99 / b["jitter_ms"]["p99"]
+            verdict["ratio"] = ratio
+            say("jitter_ratio", ratio <= TARGET_RATIO,
+                f"1 kHz p99 {p99:.3f} ms within {TARGET_RATIO}x of the bare publisher's "
+                f"{b['jitter_ms']['p99']:.3f} ms (stream's scheduling): {ratio:.2f}x")
+        skipped = h["skipped_ticks"] + h["stream_counters"]["skipped_ticks"]
+        full = h["window_s"] >= TARGET_SECONDS - 0.5
+        text = (f"1 kHz no skipped tick over {h['window_s']:.0f} s: {h['skipped_ticks']} seq "
+                f"gaps at the subscriber, {h['stream_counters']['skipped_ticks']} by the "
+                "stream's count")
+        if not full:
+            text += f" (the target asks {TARGET_SECONDS:.0f} s: not conclusive)"
+        say("no_skipped", skipped == 0 if (full or skipped) else None, text)
+    else:
+        print(f"  (no {TARGET_RATE_HZ:g} Hz hydroarm run)")
+    h = find("hydroarm", LATE_RATE_HZ)
+    if h is not None:
+        late = h["late_ticks"]
+        own = h["stream_counters"]["late_ticks"]
+        say("no_late_100hz", late == 0 and own == 0,
+            f"100 Hz no tick more than half a period late: {late} at the subscriber "
+            f"(worst {h['max_late_ms']:.2f} ms), {own} by the stream's count")
+    return verdict
+
+
+def print_idle(idle: dict[str, Any] | None) -> None:
+    if idle is None:
+        return
+    c = idle["cpu_pct"]
+    total = sum(c.get(k, 0.0) for k in ("front", "stream", "sim"))
+    print(f"\nIdle dashboard (serve at {idle['rate_hz']:g} Hz, built-in simulator, one console "
+          f"client, nothing commanded; {idle['seconds']:g} s), % of one core:")
+    print(f"  front {c.get('front', 0):.1f}, stream {c.get('stream', 0):.1f}, sim "
+          f"{c.get('sim', 0):.1f}: total {total:.1f}; console client "
+          f"{fmt(c.get('console client'), '.1f')}; late ticks {idle['late_ticks']}, skipped "
+          f"{idle['skipped_ticks']} ({idle['scheduling']})")
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--rates", type=float, nargs="+", default=[100.0, 1000.0],
-                   help="setpoint rates to run, Hz (default 100 1000)")
-    p.add_argument("--seconds", type=float, default=60.0, help="window per run (default 60)")
-    p.add_argument("--quick", action="store_true", help="~5 s per run")
-    p.add_argument("--baselines", default="sleep,spin",
-                   help="baseline publishers at 1 kHz: sleep, spin, both (default) or none")
-    p.add_argument("--seed", type=int, default=0, help="random phase of the target calls")
+    p.add_argument("--rates", default="100,1000", help="comma-separated Hz (default 100,1000)")
+    p.add_argument("--seconds", type=float, default=TARGET_SECONDS,
+                   help="window per measurement (default 60)")
+    p.add_argument("--idle-seconds", type=float, default=20.0,
+                   help="the idle dashboard's CPU window (default 20; 0 skips it)")
+    p.add_argument("--rest-seconds", type=float, default=20.0,
+                   help="hydroarm at rest without load, before the load starts (default 20, "
+                        "at most --seconds; 0 skips it)")
+    p.add_argument("--quick", action="store_true", help="5 s windows (idle 5 s)")
+    p.add_argument("--browser", action="store_true",
+                   help="the console client is headless Chromium (software WebGL: it takes "
+                        "most of a core itself)")
     p.add_argument("--json", action="store_true", help="one JSON object as the last line")
     return p.parse_args(argv)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run every rate and the baselines; print the report."""
     restore_sigint()
     args = parse_args(argv)
+    rates = [float(x) for x in args.rates.split(",") if x.strip()]
     seconds = 5.0 if args.quick else args.seconds
+    idle_s = min(5.0, args.idle_seconds) if args.quick else args.idle_seconds
+    rest_s = min(seconds, args.rest_seconds)
     info = machine()
-    log_dir = Path(os.environ.get("HYDROARM_BENCH_LOGS")
-                   or tempfile.mkdtemp(prefix="hydroarm-bench-stream-"))
-    log_dir.mkdir(parents=True, exist_ok=True)
-    print_machine("hydroarm setpoint-stream benchmark", info)
-    print(f"window {seconds:g} s per run after {WARMUP_S:g} s warm-up; rates "
-          f"{', '.join(f'{r:g}' for r in args.rates)} Hz; logs in {log_dir}\n")
-
+    info["viser"] = viser_subprotocol()
+    work = Path(os.environ.get("HYDROARM_BENCH_LOGS")
+                or tempfile.mkdtemp(prefix="hydroarm-bench-stream-"))
+    work.mkdir(parents=True, exist_ok=True)
+    print_machine("hydroarm setpoint stream under load, against a bare Python publisher", info)
+    client = "headless Chromium (--browser)" if args.browser else (
+        "a websocket client of the 3D view through the console page's proxy (reads, does "
+        "not render)")
+    print(f"window {seconds:g} s per measurement after {WARMUP_S:g} s warm-up; rates "
+          f"{', '.join(f'{r:g}' for r in rates)} Hz; robot {ROBOT}; logs in {work}\n"
+          f"console client: {client}\nload: 4 client processes (2 x /api/ik back to back, "
+          f"2 x /api/target every {1000 * TARGET_PERIOD_S:g} ms with the lease)\n"
+          "order per rate: hydroarm serve + load, then a second serve + the same load for the "
+          "bare publisher (stream's scheduling, then default)\n")
     runs: list[dict[str, Any]] = []
     errors: list[str] = []
-    for rate in args.rates:
-        print(f"running hydroarm serve at {rate:g} Hz ...", flush=True)
-        try:
-            runs.append(run_hydroarm(rate, seconds, log_dir, args.seed))
-        except Exception as exc:  # report and go on with the next run
-            errors.append(f"hydroarm {rate:g} Hz: {exc}")
-            print(f"  FAILED: {exc}")
-    kinds = {"both": ["sleep", "spin"], "none": []}.get(args.baselines,
-                                                         args.baselines.split(","))
-    samples = next((r["_samples"] for r in runs if "_samples" in r), None)
-    for r in runs:
-        r.pop("_samples", None)
-    if kinds:
-        templates = payload_templates(*sample_payloads(load_robot(ROBOT), samples))
-        for kind in kinds:
-            print(f"running the bare {kind} publisher at {TARGET_RATE_HZ:g} Hz ...", flush=True)
+    idle = None
+    with contextlib.ExitStack() as stack:
+        browser = None
+        if args.browser:
+            from playwright.sync_api import sync_playwright
+
+            pw = stack.enter_context(sync_playwright())
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            stack.callback(browser.close)
+        for rate in rates:
+            want_idle = idle_s > 0 and rate == 100.0 and idle is None
+            print(f"hydroarm at {rate:g} Hz{' (idle first)' if want_idle else ''} ...",
+                  flush=True)
             try:
-                runs.append(run_baseline(TARGET_RATE_HZ, seconds, kind == "spin", templates,
-                                         log_dir))
+                res, got_idle = run_hydroarm(rate, seconds, rest_s, idle_s if want_idle else 0.0,
+                                             work, browser)
+                runs.extend(res)
+                idle = idle or got_idle
             except Exception as exc:
-                errors.append(f"baseline {kind}: {exc}")
-                print(f"  FAILED: {exc}")
-    targets = print_report(runs, seconds)
+                errors.append(f"hydroarm {rate:g} Hz: {type(exc).__name__}: {exc}")
+                print(f"  FAILED: {errors[-1]}")
+            print(f"bare publisher at {rate:g} Hz (stream's scheduling, then default) ...",
+                  flush=True)
+            try:
+                runs.extend(run_bare(rate, seconds, work, browser))
+            except Exception as exc:
+                errors.append(f"bare {rate:g} Hz: {type(exc).__name__}: {exc}")
+                print(f"  FAILED: {errors[-1]}")
+        if idle is None and idle_s > 0:
+            print("idle dashboard ...", flush=True)
+            try:
+                idle = run_idle_only(idle_s, work, browser)
+            except Exception as exc:
+                errors.append(f"idle: {type(exc).__name__}: {exc}")
+    for r in runs:
+        if "error" in r:
+            errors.append(f"{r['name']}: {r['error']}")
+    print_table([r for r in runs if "error" not in r])
+    verdict = print_targets(runs, seconds)
+    print_idle(idle)
+    logs = {r["log"]: r["name"] for r in runs if "log" in r}
+    findings = []
+    for log, name in logs.items():
+        r = next(x for x in runs if x.get("log") == log)
+        findings += [(name, ln) for ln in r.get("log_findings", [])]
+    if findings:
+        print(f"\nserver log warnings/errors: {len(findings)}, first:")
+        for name, ln in findings[:5]:
+            print(f"  [{name}] {ln[:160]}")
     info["loadavg_end"] = loadavg()
     print(f"\nload average at the end (1/5/15 min): {info['loadavg_end']}")
     for e in errors:
         print(f"PROBLEM: {e}")
     if args.json:
-        print(json.dumps({"machine": info, "seconds": seconds, "runs": runs,
-                          "targets": targets, "errors": errors}, default=str))
+        print(json.dumps({"machine": info, "seconds": seconds, "runs": runs, "idle": idle,
+                          "targets": verdict, "errors": errors}, default=str))
     return 1 if errors else 0
-
-
-def sample_payloads(arm: Any, samples: tuple[dict, dict] | None) -> tuple[dict, dict]:
-    """A joints and an actuators message: real ones received from hydroarm if there are, else
-    made with hydroarm's own encoder."""
-    if samples is not None:
-        return samples
-    q = np.asarray(arm.home, dtype=float) + 0.0123456789
-    v = np.full(arm.dof, 0.0123456789)
-    units, _ = bus.actuator_units(arm.actuator_kinds)
-    j = bus.encode_setpoint(robot=arm.id, seq=1, stamp_ns=time.time_ns(), kind="joints",
-                            mode="track", names=arm.joint_names, position=q, velocity=v,
-                            units=["rad"] * arm.dof)
-    a = bus.encode_setpoint(robot=arm.id, seq=1, stamp_ns=time.time_ns(), kind="actuators",
-                            mode="track", names=arm.actuator_names,
-                            position=arm.actuators(q), velocity=v, units=units,
-                            actuator_kinds=arm.actuator_kinds)
-    return json.loads(j), json.loads(a)
 
 
 if __name__ == "__main__":
