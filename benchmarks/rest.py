@@ -242,17 +242,20 @@ def in_process(arm: Robot, poses: Poses, sizes: Sequence[int], singles: int, rep
     med = float(np.median(t)) / 1e9
     out["ik"] = {"calls_per_s": 1.0 / med, "poses_per_s": 1.0 / med,
                  "latency_ms": med * 1e3}
-    # What POST /api/ik computes besides the solve: every branch, and the feasible elbow range.
-    t = []
-    for T in poses.T[:k]:
-        t0 = time.perf_counter_ns()
-        sols, _ = arm.ik_branches(T, None)
-        arm.actuators(sols) if len(sols) else None
-        arm.elbow_range(T)
-        t.append(time.perf_counter_ns() - t0)
-    med = float(np.median(t)) / 1e9
-    out["ik + elbow_range"] = {"calls_per_s": 1.0 / med, "poses_per_s": 1.0 / med,
-                               "latency_ms": med * 1e3}
+    # What POST /api/ik computes: every branch and its actuators (the benchmark's bodies do
+    # not ask for the elbow range, which "elbow_range": true adds).
+    for name, with_range in (("ik_branches + actuators", False), ("  + elbow_range", True)):
+        t = []
+        for T in poses.T[:k]:
+            t0 = time.perf_counter_ns()
+            sols, _ = arm.ik_branches(T, None)
+            arm.actuators(sols) if len(sols) else None
+            if with_range:
+                arm.elbow_range(T)
+            t.append(time.perf_counter_ns() - t0)
+        med = float(np.median(t)) / 1e9
+        out[name] = {"calls_per_s": 1.0 / med, "poses_per_s": 1.0 / med,
+                     "latency_ms": med * 1e3}
     for n in sizes:
         times = []
         for _ in range(repeats):
@@ -360,8 +363,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{v['poses_per_s']:10.0f} {v['latency_ms']:8.2f}")
     print("  late: stream ticks published over half a period late during the case (of "
           f"{RATE_HZ:g} Hz);\n  in-process: the same solver on the same poses in this process, "
-          "median per call, no HTTP;\n  ik + elbow_range: "
-          "what POST /api/ik computes (every branch, actuators, the feasible elbow range).")
+          "median per call, no HTTP;\n  ik_branches + actuators: what POST /api/ik computes "
+          "for these bodies; + elbow_range: what \"elbow_range\": true adds.")
 
     def best(name: str, key: str) -> float | None:
         vals = [r[key] for r in results if r["case"] == name and r[key]]
@@ -373,8 +376,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ratios["ik calls/s vs healthz calls/s"] = ik / hz
     if ik:
         ratios["REST ik calls/s vs in-process ik"] = ik / ref["ik"]["calls_per_s"]
-        ratios["REST ik calls/s vs in-process ik + elbow_range"] = (
-            ik / ref["ik + elbow_range"]["calls_per_s"])
+        ratios["REST ik calls/s vs in-process ik_branches + actuators"] = (
+            ik / ref["ik_branches + actuators"]["calls_per_s"])
     for n in sizes:
         b = best(f"POST /api/ik/batch {n}", "poses_per_s")
         if b:
@@ -382,7 +385,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "poses_per_s"]
     print("\nRatios (best of 1 and 4 clients):")
     for k, v in ratios.items():
-        print(f"  {k:48} {v:6.3f}")
+        print(f"  {k:56} {v:6.3f}")
     print(f"\nChecks before timing: {facts}")
     if final is not None:
         print(f"Stream over the whole run: {final['ticks']} ticks, {final['late_ticks']} late, "

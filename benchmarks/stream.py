@@ -467,7 +467,7 @@ def print_table(runs: list[dict[str, Any]]) -> None:
         if name == "stream":
             label = "stream (hydroarm's)"
         row(f"  {label}", [fmt(r.get("cpu_pct", {}).get(name), ".1f") for r in cols])
-    row("load: /api/ik calls/s (2 clients)", [get(r, "load", "ik_per_s", spec=".0f")
+    row("load: /api/ik calls/s (2)", [get(r, "load", "ik_per_s", spec=".0f")
                                               for r in cols])
     row("load: /api/target calls/s (2)", [get(r, "load", "target_per_s", spec=".0f")
                                           for r in cols])
