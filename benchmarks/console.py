@@ -49,6 +49,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -91,6 +92,9 @@ STEP_PX = 3.0  # latency: the mouse alternates between 1 and 2 steps out along t
 DRAG_PERIOD_S = 0.025  # continuous drag: one mouse move every 25 ms
 DRAG_AMPLITUDE_PX = 20.0
 DRAG_CYCLE_S = 2.0
+#: How long to wait for the arm to come to rest, or to start moving after a command (a loaded
+#: machine's software-WebGL Chromium can take seconds to handle one mouse event).
+SETTLE_S = 10.0
 
 
 # -- what arrives, what the server says ------------------------------------------------------
@@ -376,7 +380,7 @@ class Sample:
 
 def settle(arrivals: Arrivals, rng: np.random.Generator) -> bool:
     """Wait for rest, then a random fraction of two ticks (to sample every tick phase)."""
-    ok = wait(arrivals.at_rest, 5.0)
+    ok = wait(arrivals.at_rest, SETTLE_S)
     time.sleep(rng.uniform(0.0, 2.0 / RATE_HZ))
     return ok
 
@@ -389,7 +393,7 @@ def measure_gizmo(page: Any, arrivals: Arrivals, client: httpx.Client, arm: Any,
     samples: list[Sample] = []
     poses: list[np.ndarray] = []
     missed = {"not at rest": 0, "no update at the console": 0, "update, same target": 0,
-              "update, no move within 5 s": 0}
+              f"update, no move within {SETTLE_S:g} s": 0}
     k = 0
     for _ in range(2 * n + 10):
         if len(samples) >= n:
@@ -405,16 +409,17 @@ def measure_gizmo(page: Any, arrivals: Arrivals, client: httpx.Client, arm: Any,
         s = Sample(time.time_ns())
         page.mouse.move(float(p[0]), float(p[1]))
         s.t_reply = time.time_ns()
-        if not wait(lambda n0=n0: not arrivals.at_rest() and len(arrivals.rows) > n0, 5.0):
+        if not wait(lambda n0=n0: not arrivals.at_rest() and len(arrivals.rows) > n0,
+                    SETTLE_S):
             if client.get("/api/console").json()["stats"]["gizmo_updates"] == g0:
                 missed["no update at the console"] += 1
             elif np.abs(target_pose(client, arm) - T0).max() < 1e-9:
                 missed["update, same target"] += 1
             else:
-                missed["update, no move within 5 s"] += 1
+                missed[f"update, no move within {SETTLE_S:g} s"] += 1
             continue
         if len(poses) < 2:
-            wait(arrivals.at_rest, 5.0)
+            wait(arrivals.at_rest, SETTLE_S)
             poses.append(target_pose(client, arm))
             continue
         samples.append(s)
@@ -758,7 +763,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{info['git']}\nserver: hydroarm serve --robot {ROBOT} --rate {RATE_HZ:g} (console, "
           f"built-in simulator; a subprocess); viewport {VIEWPORT['width']}x"
           f"{VIEWPORT['height']}, software WebGL\n")
-    work_dir = Path(os.environ.get("HYDROARM_BENCH_LOGS") or "/tmp")
+    work_dir = Path(os.environ.get("HYDROARM_BENCH_LOGS")
+                    or tempfile.mkdtemp(prefix="hydroarm-bench-console-"))
     errors: list[str] = []
     res: dict[str, Any] = {}
     try:

@@ -76,6 +76,7 @@ from _common import (
     CpuMeters,
     RealtimeWatch,
     Server,
+    cmdline,
     console_clients,
     descendants,
     fmt,
@@ -159,17 +160,14 @@ class Rig:
             wait_for(lambda: console_clients(c) >= 1, 60, "the console client to connect")
 
     def console_pids(self) -> list[int]:
+        """The console client's processes: the websocket client, or (``--browser``) this
+        process's descendants that are neither the server's nor role processes (Chromium and
+        Playwright's driver)."""
         if self.console is not None:
             return [self.console.pid]
-        ours = {p for ch in self.load for p in (ch.pid,)}
-        return [p for p in descendants(os.getpid()) if p not in ours
-                and p not in descendants(self.server.pid) and p != self.server.pid
-                and not self._is_role(p)]
-
-    def _is_role(self, pid: int) -> bool:
-        from _common import cmdline
-
-        return "_roles.py" in cmdline(pid)
+        server = {self.server.pid, *descendants(self.server.pid)}
+        return [p for p in descendants(os.getpid())
+                if p not in server and "_roles.py" not in cmdline(p)]
 
     def start_load(self) -> None:
         arm = load_robot(ROBOT)
