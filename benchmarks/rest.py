@@ -244,7 +244,7 @@ def in_process(arm: Robot, poses: Poses, sizes: Sequence[int], singles: int, rep
                  "latency_ms": med * 1e3}
     # What POST /api/ik computes: every branch and its actuators (the benchmark's bodies do
     # not ask for the elbow range, which "elbow_range": true adds).
-    for name, with_range in (("ik_branches + actuators", False), ("  + elbow_range", True)):
+    for name, with_range in (("api/ik work", False), ("  + elbow_range", True)):
         t = []
         for T in poses.T[:k]:
             t0 = time.perf_counter_ns()
@@ -363,8 +363,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{v['poses_per_s']:10.0f} {v['latency_ms']:8.2f}")
     print("  late: stream ticks published over half a period late during the case (of "
           f"{RATE_HZ:g} Hz);\n  in-process: the same solver on the same poses in this process, "
-          "median per call, no HTTP;\n  ik_branches + actuators: what POST /api/ik computes "
-          "for these bodies; + elbow_range: what \"elbow_range\": true adds.")
+          "median per call, no HTTP;\n  api/ik work: ik_branches + actuators, what POST "
+          "/api/ik computes for these bodies; + elbow_range: what \"elbow_range\": true adds.")
 
     def best(name: str, key: str) -> float | None:
         vals = [r[key] for r in results if r["case"] == name and r[key]]
@@ -376,8 +376,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ratios["ik calls/s vs healthz calls/s"] = ik / hz
     if ik:
         ratios["REST ik calls/s vs in-process ik"] = ik / ref["ik"]["calls_per_s"]
-        ratios["REST ik calls/s vs in-process ik_branches + actuators"] = (
-            ik / ref["ik_branches + actuators"]["calls_per_s"])
+        ratios["REST ik calls/s vs in-process api/ik work"] = (
+            ik / ref["api/ik work"]["calls_per_s"])
     for n in sizes:
         b = best(f"POST /api/ik/batch {n}", "poses_per_s")
         if b:
