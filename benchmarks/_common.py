@@ -323,18 +323,24 @@ _FINDING = re.compile(r"WARNING|ERROR|CRITICAL|Traceback|Exception|Error:")
 
 
 class Server:
-    """``hydroarm serve`` as a child process on free loopback ports, with a token of its own.
+    """``hydroarm serve`` as a child process on free loopback ports, with a token.
 
     ``console=False`` adds ``--no-console``. ``extra`` are more CLI arguments
-    (e.g. ``--stream-cpu 0``).
+    (e.g. ``--stream-cpu 0``). The token: ``token``, a ``--token`` in ``extra``, else
+    ``$HYDROARM_TOKEN``, else a random one; it reaches serve as ``HYDROARM_TOKEN``.
     """
 
     def __init__(self, rate_hz: float, robot: str = "hrm7", log_dir: Path | None = None,
-                 extra: Sequence[str] = (), console: bool = False, name: str = ""):
+                 extra: Sequence[str] = (), console: bool = False, name: str = "",
+                 token: str | None = None):
         self.rate_hz = rate_hz
         self.robot = robot
         self.console = console
-        self.token = secrets.token_urlsafe(24)
+        given = list(extra)
+        if "--token" in given[:-1]:  # a caller's own --token wins, as it does in serve
+            token = given[given.index("--token") + 1]
+        #: As serve takes it: --token, else $HYDROARM_TOKEN, else one made for this run.
+        self.token = token or os.environ.get("HYDROARM_TOKEN") or secrets.token_urlsafe(24)
         self.http_port = free_port()
         self.zenoh_port = free_port()
         self.url = f"http://{LOCALHOST}:{self.http_port}"
