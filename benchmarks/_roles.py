@@ -8,7 +8,8 @@ the same clock in every process of the machine, so the parent can cut windows ou
 Roles:
 
 * ``publisher``: a bare Python Zenoh publisher of hydroarm's two setpoint payloads per tick
-  (the same template, QoS and tick schedule as ``hydroarm.stream.node``; no motion computed).
+  (copied from the serve it runs beside, made into templates; the same QoS and tick schedule
+  as ``hydroarm.stream.node``; no motion computed).
   ``sched: "stream"`` gives it the stream process's treatment (``hydroarm.stream.process
   .apply_scheduling``: the last CPU, SCHED_FIFO 50 if permitted, 1 ns timer slack; plus the
   node's switch interval and ``gc.freeze``); ``"default"`` gives it none of it.
@@ -90,23 +91,40 @@ def publisher(a: dict) -> None:
     treated = a["sched"] == "stream"
     scheduling = stream_treatment(last_cpu()) if treated else "default scheduling"
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    import numpy as np
+    import re
+    import threading
+
     import zenoh
 
-    from hydroarm import bus, load_robot
+    from hydroarm import bus
 
-    arm = load_robot(a["robot"])
     session = zenoh.open(_zenoh_config(a["connect"], ["tcp/127.0.0.1:0"]))
+    # hydroarm's own two messages, as its stream sends them now, made into templates: the same
+    # bytes each tick with seq and stamp_ns put in (what the stream does at its deadline).
+    got: dict[str, bytes] = {}
+    have = threading.Event()
+
+    def take(name: str):
+        def cb(sample) -> None:
+            got.setdefault(name, sample.payload.to_bytes())
+            if len(got) == 2:
+                have.set()
+        return cb
+
+    subs = [session.declare_subscriber(f"{a['copy_from']}/setpoint/{name}", take(name))
+            for name in ("joints", "actuators")]
+    if not have.wait(30.0):
+        raise RuntimeError(f"no hydroarm setpoint on {a['copy_from']} to copy")
+    for sub in subs:
+        sub.undeclare()
+    texts = []
+    for name in ("joints", "actuators"):
+        t = got[name].decode().replace("%", "%%")
+        t = re.sub(r'"seq":\d+', '"seq":%d', t, count=1)
+        texts.append(re.sub(r'"stamp_ns":\d+', '"stamp_ns":%d', t, count=1))
     prefix = a["prefix"]
     pubs = (bus.publisher(session, f"{prefix}/setpoint/joints"),
             bus.publisher(session, f"{prefix}/setpoint/actuators"))
-    units, _ = bus.actuator_units(arm.actuator_kinds)
-    q, zero = np.asarray(arm.home, dtype=float), np.zeros(arm.dof)
-    texts = (bus.setpoint_template(robot=arm.id, kind="joints", names=arm.joint_names,
-                                   units=["rad"] * arm.dof).fill("track", q, zero),
-             bus.setpoint_template(robot=arm.id, kind="actuators", names=arm.actuator_names,
-                                   units=units, actuator_kinds=arm.actuator_kinds
-                                   ).fill("track", arm.actuators(q), zero))
     if treated:  # what StreamNode.run does besides the scheduling
         sys.setswitchinterval(0.0005)
         gc.collect()

@@ -10,7 +10,8 @@ Cases:
   same run;
 * ``POST /api/ik``: one pose per call (position + quaternion, ``elbow: null``);
 * ``POST /api/ik/batch``: 1000 and 10000 poses per call (positions, quaternions, one elbow
-  height per pose): calls/s and poses/s.
+  height per pose): calls/s and poses/s, with one client (the server solves one batch at a
+  time and answers 429 to a concurrent one).
 
 The in-process solver on the same poses (``arm.ik``, ``arm.ik_batch`` in this process) is
 printed beside them, so that the HTTP + JSON share is visible. Request bodies are encoded
@@ -84,6 +85,7 @@ class Case:
     bodies: list[bytes | None]
     poses_per_call: int
     limits: Limits
+    clients: tuple[int, ...] = CLIENTS
 
 
 @dataclass
@@ -308,8 +310,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     bodies = {n: [batch_body(poses, slice(0, n))] for n in sizes}
     cases = [Case("GET /healthz", "GET", "/healthz", [None], 0, small),
              Case("POST /api/ik", "POST", "/api/ik", list(singles), 1, small)]
+    # The server solves one batch at a time (a concurrent one answers 429): one client.
     cases += [Case(f"POST /api/ik/batch {n}", "POST", "/api/ik/batch", bodies[n], n,
-                   batch_limits[n]) for n in sizes]
+                   batch_limits[n], (1,)) for n in sizes]
 
     results: list[dict[str, Any]] = []
     problems: list[str] = []
@@ -320,7 +323,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with server.client(timeout=120.0) as client:
             facts, problems = check_answers(arm, client, poses, bodies[1000][0], 1000)
             for case in cases:
-                for c in CLIENTS:
+                for c in case.clients:
                     before = stream_stats(client)
                     cpu = CpuMeter(server.pid)
                     r = run_case(server.url, server.token, case, c)

@@ -17,8 +17,8 @@ Per rate (default 100 and 1000 Hz) three measurements, one after the other in on
    client and load, but ``--rate 100 --stream-cpu 0 --stream-scheduling none``: its own stream
    (it must run: it answers /api/target) slowed and moved off the last CPU without real-time
    priority, so that the bare publisher has that CPU as hydroarm's stream had it. The
-   publisher (``_roles.publisher``: hydroarm's two payload templates, its QoS, its tick
-   schedule, no motion computed) runs with the stream's scheduling code
+   publisher (``_roles.publisher``: hydroarm's two payloads copied from that serve, its QoS,
+   its tick schedule, no motion computed) runs with the stream's scheduling code
    (``hydroarm.stream.process.apply_scheduling``: the last CPU, SCHED_FIFO 50, 1 ns timer
    slack, plain sleeps) on ``hydroarm-bench/baseline/...``.
 3. **bare publisher, default scheduling**: the same, right after, on the same serve and load.
@@ -364,8 +364,8 @@ def run_bare(rate: float, seconds: float, work: Path, browser: Any) -> list[dict
             sub = r.child("subscriber", f"{tag}-sub",
                         connect=[r.server.endpoint], fifo=True, keys=keys_of(BASELINE_PREFIX))
             pub = r.child("publisher", f"{tag}-pub",
-                        connect=[r.server.endpoint], sched=sched, rate_hz=rate, robot=ROBOT,
-                        prefix=BASELINE_PREFIX)
+                        connect=[r.server.endpoint], sched=sched, rate_hz=rate,
+                        copy_from=HYDROARM_PREFIX, prefix=BASELINE_PREFIX)
             pub.wait_ready(60)
             sub.wait_ready(60)
             m = measure(r, sub, seconds, pub.pid)
