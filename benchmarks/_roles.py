@@ -288,10 +288,11 @@ class Child:
         self.out = out
         self.log = log
         args["out"] = str(out)
-        self.proc = subprocess.Popen(
-            [sys.executable, str(Path(__file__)), role, json.dumps(args)],
-            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=open(log, "wb"),  # noqa: SIM115
-            process_group=0, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        with open(log, "wb") as err:  # the child keeps its own copy of the descriptor
+            self.proc = subprocess.Popen(
+                [sys.executable, str(Path(__file__)), role, json.dumps(args)],
+                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=err,
+                process_group=0, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
     @property
     def pid(self) -> int:
