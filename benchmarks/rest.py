@@ -10,13 +10,16 @@ Cases:
   same run;
 * ``POST /api/ik``: one pose per call (position + quaternion, ``elbow: null``);
 * ``POST /api/ik/batch``: 1000 and 10000 poses per call (positions, quaternions, one elbow
-  height per pose): calls/s and poses/s.
+  height per pose): calls/s and poses/s, with one client (the server solves one batch at a
+  time and answers 429 to a concurrent one).
 
 The in-process solver on the same poses (``arm.ik``, ``arm.ik_batch`` in this process) is
 printed beside them, so that the HTTP + JSON share is visible. Request bodies are encoded
 before timing; responses are read but not decoded while timed (one of each is decoded and
 checked against ``arm.fk`` first). The stream's own late-tick counter is read before and after
-every case: REST load shares the server's cores and GIL with the 100 Hz stream.
+every case: REST load shares the machine's cores with the 100 Hz stream (not its interpreter:
+the stream runs in a process of its own). The server CPU column is the front process (REST),
+which is where the requests are served.
 
 Run from the repository root::
 
@@ -82,6 +85,7 @@ class Case:
     bodies: list[bytes | None]
     poses_per_call: int
     limits: Limits
+    clients: tuple[int, ...] = CLIENTS
 
 
 @dataclass
@@ -157,7 +161,7 @@ def check_answers(arm: Robot, client: httpx.Client, poses: Poses, batch: bytes, 
     return facts, problems
 
 
-def run_case(url: str, case: Case, clients: int) -> dict[str, Any]:
+def run_case(url: str, token: str, case: Case, clients: int) -> dict[str, Any]:
     """``clients`` threads, one connection each, until the case's limits; per-call latencies."""
     lock = threading.Lock()
     issued = [0]
@@ -183,7 +187,7 @@ def run_case(url: str, case: Case, clients: int) -> dict[str, Any]:
             return n
 
     def worker() -> None:
-        with http_client(url, timeout=120.0) as client:
+        with http_client(url, timeout=120.0, token=token) as client:
             client.get("/healthz")  # open the connection before the clock starts
             start.wait()
             while (n := take()) is not None:
@@ -240,17 +244,20 @@ def in_process(arm: Robot, poses: Poses, sizes: Sequence[int], singles: int, rep
     med = float(np.median(t)) / 1e9
     out["ik"] = {"calls_per_s": 1.0 / med, "poses_per_s": 1.0 / med,
                  "latency_ms": med * 1e3}
-    # What POST /api/ik computes besides the solve: every branch, and the feasible elbow range.
-    t = []
-    for T in poses.T[:k]:
-        t0 = time.perf_counter_ns()
-        sols, _ = arm.ik_branches(T, None)
-        arm.actuators(sols) if len(sols) else None
-        arm.elbow_range(T)
-        t.append(time.perf_counter_ns() - t0)
-    med = float(np.median(t)) / 1e9
-    out["ik + elbow_range"] = {"calls_per_s": 1.0 / med, "poses_per_s": 1.0 / med,
-                               "latency_ms": med * 1e3}
+    # What POST /api/ik computes: every branch and its actuators (the benchmark's bodies do
+    # not ask for the elbow range, which "elbow_range": true adds).
+    for name, with_range in (("api/ik work", False), ("  + elbow_range", True)):
+        t = []
+        for T in poses.T[:k]:
+            t0 = time.perf_counter_ns()
+            sols, _ = arm.ik_branches(T, None)
+            arm.actuators(sols) if len(sols) else None
+            if with_range:
+                arm.elbow_range(T)
+            t.append(time.perf_counter_ns() - t0)
+        med = float(np.median(t)) / 1e9
+        out[name] = {"calls_per_s": 1.0 / med, "poses_per_s": 1.0 / med,
+                     "latency_ms": med * 1e3}
     for n in sizes:
         times = []
         for _ in range(repeats):
@@ -290,8 +297,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     10000: Limits(seconds, 6 if args.quick else 40, 2 if args.quick else 3)}
     info = machine()
     print_machine("hydroarm REST benchmark", info)
-    print(f"server: hydroarm serve --robot {ROBOT} --no-console --rate {RATE_HZ:g} (stream and "
-          "built-in simulator running);\nclients: threads in this process, one keep-alive "
+    print(f"server: hydroarm serve --robot {ROBOT} --no-console --rate {RATE_HZ:g} (stream "
+          "process and built-in simulator running; HYDROARM_TOKEN set, the clients send it as "
+          "Authorization: Bearer);\nclients: threads in this process, one keep-alive "
           f"httpx connection each; per case at most {seconds:g} s (once a minimum is done) "
           "and a fixed number of calls.\n")
 
@@ -302,8 +310,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     bodies = {n: [batch_body(poses, slice(0, n))] for n in sizes}
     cases = [Case("GET /healthz", "GET", "/healthz", [None], 0, small),
              Case("POST /api/ik", "POST", "/api/ik", list(singles), 1, small)]
+    # The server solves one batch at a time (a concurrent one answers 429): one client.
     cases += [Case(f"POST /api/ik/batch {n}", "POST", "/api/ik/batch", bodies[n], n,
-                   batch_limits[n]) for n in sizes]
+                   batch_limits[n], (1,)) for n in sizes]
 
     results: list[dict[str, Any]] = []
     problems: list[str] = []
@@ -311,13 +320,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     server = Server(RATE_HZ, ROBOT)
     try:
         server.start()
-        with http_client(server.url, timeout=120.0) as client:
+        with server.client(timeout=120.0) as client:
             facts, problems = check_answers(arm, client, poses, bodies[1000][0], 1000)
             for case in cases:
-                for c in CLIENTS:
+                for c in case.clients:
                     before = stream_stats(client)
                     cpu = CpuMeter(server.pid)
-                    r = run_case(server.url, case, c)
+                    r = run_case(server.url, server.token, case, c)
                     r["server_cpu_pct"] = cpu.percent()
                     after = stream_stats(client)
                     r["stream_late_ticks"] = after["late_ticks"] - before["late_ticks"]
@@ -337,7 +346,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         server.stop()
     ref = in_process(arm, poses, sizes, 2000 if not args.quick else 200, 3)
 
-    print("\nThroughput (ms are per call, as each client sees it; CPU % of one core):")
+    print("\nThroughput (ms are per call, as each client sees it; srv CPU: the front process, "
+          "% of one core):")
     head = (f"{'case':24} {'clients':>7} {'calls':>6} {'err':>4} {'calls/s':>9} {'poses/s':>10} "
             f"{'p50 ms':>8} {'p90 ms':>8} {'p99 ms':>8} {'req kB':>7} {'resp kB':>8} "
             f"{'srv CPU':>7} {'late':>5}")
@@ -356,8 +366,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{v['poses_per_s']:10.0f} {v['latency_ms']:8.2f}")
     print("  late: stream ticks published over half a period late during the case (of "
           f"{RATE_HZ:g} Hz);\n  in-process: the same solver on the same poses in this process, "
-          "median per call, no HTTP;\n  ik + elbow_range: "
-          "what POST /api/ik computes (every branch, actuators, the feasible elbow range).")
+          "median per call, no HTTP;\n  api/ik work: ik_branches + actuators, what POST "
+          "/api/ik computes for these bodies; + elbow_range: what \"elbow_range\": true adds.")
 
     def best(name: str, key: str) -> float | None:
         vals = [r[key] for r in results if r["case"] == name and r[key]]
@@ -369,8 +379,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         ratios["ik calls/s vs healthz calls/s"] = ik / hz
     if ik:
         ratios["REST ik calls/s vs in-process ik"] = ik / ref["ik"]["calls_per_s"]
-        ratios["REST ik calls/s vs in-process ik + elbow_range"] = (
-            ik / ref["ik + elbow_range"]["calls_per_s"])
+        ratios["REST ik calls/s vs in-process api/ik work"] = (
+            ik / ref["api/ik work"]["calls_per_s"])
     for n in sizes:
         b = best(f"POST /api/ik/batch {n}", "poses_per_s")
         if b:
@@ -378,7 +388,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "poses_per_s"]
     print("\nRatios (best of 1 and 4 clients):")
     for k, v in ratios.items():
-        print(f"  {k:48} {v:6.3f}")
+        print(f"  {k:56} {v:6.3f}")
     print(f"\nChecks before timing: {facts}")
     if final is not None:
         print(f"Stream over the whole run: {final['ticks']} ticks, {final['late_ticks']} late, "
