@@ -83,6 +83,8 @@ class Console:
         self._shown_target: np.ndarray | None = None
         self._strip_for: np.ndarray | None = None
         self._strip_busy = False
+        self._seen: tuple | None = None
+        self._slow_t = self._charts_t = -1.0
         self._stopped = threading.Event()
         self._frames_future = None
 
@@ -410,28 +412,36 @@ class Console:
         st = self.dashboard.status
         if st is None or st["setpoint"] is None:
             return
+        seen = (self.dashboard.stream.status_count, self.dashboard.stream_alive)
+        if seen == self._seen and k % 30:  # nothing new from the stream: nothing to draw
+            return
+        self._seen = seen
         sp, fb = st["setpoint"], st["feedback"]
         q_cmd = np.asarray(sp["joints"]["position"])
         x_cmd = np.asarray(sp["actuators"]["position"])
         q_meas = np.asarray(fb["joints"]["position"]) if fb else None
         x_meas = np.asarray(fb["actuators"]["position"]) if fb else None
         target = self.dashboard.target_joints()
+        slow = t - self._slow_t >= 0.1  # panels, charts and the gizmo check at ~10 Hz
         with self.server.atomic():
             self.scene.show_commanded(q_cmd)
             if q_meas is not None:
                 self.scene.show_measured(q_meas)
-            if not self._dragging and k % 3 == 0 and self.scene.gizmo_off_target(target):
+            if not self._dragging and slow and self.scene.gizmo_off_target(target):
                 self.scene.snap_gizmo(target)
         self.stats["frames"] += 1
-        if k % 3:
+        if not slow:
             return
+        charts = t - self._charts_t >= 0.2
+        self._slow_t = t
         self._history.append((t, x_cmd, x_meas))
         if self._shown_target is None or np.abs(target - self._shown_target).max() > 1e-9:
             self._sync_inputs()  # a target from REST or elsewhere: show it
         self.controls.show_status(self.dashboard.snapshot())
         self.controls.show_actuators(x_cmd)
         self._refresh_notes()
-        if k % 6 == 0:
+        if charts:
+            self._charts_t = t
             self.controls.show_charts(list(self._history), q_cmd, q_meas)
         if self.controls.elbow_slider is not None and not self._strip_busy and (
                 self._strip_for is None or np.abs(target - self._strip_for).max() > 1e-6):

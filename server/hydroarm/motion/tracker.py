@@ -58,6 +58,11 @@ class Tracker:
         return self._target
 
     @property
+    def resting(self) -> bool:
+        """At rest and nothing commanded since: the next tick will be this one again."""
+        return self._quiet
+
+    @property
     def at_rest(self) -> bool:
         """Arrived and still: nothing left to do."""
         return self.elbow_move is None and self.last is not None and self.last.at_target

@@ -130,6 +130,11 @@ class StreamClient:
         return time.monotonic() - self._status_t if self._status is not None else float("inf")
 
     def _new_status(self, status: dict) -> None:
+        if status.get("partial"):  # a command's answer: what it changed, over the last full one
+            if self._status is None:
+                return
+            status = {**self._status, **{k: v for k, v in status.items() if k != "partial"},
+                      "target": {**self._status["target"], **status["target"]}}
         self._status = status
         self._status_t = time.monotonic()
         self.status_count += 1

@@ -35,6 +35,8 @@ log = logging.getLogger("hydroarm.stream")
 #: After a stall the stream publishes the ticks it owes back to back, up to this much; beyond
 #: it the ticks are skipped (seq jumps, ``skipped_ticks`` counts them).
 MAX_CATCH_UP_S = 0.05
+#: Accepted commands of these kinds are logged at DEBUG (the audit trail has every one).
+MOTION_COMMANDS = frozenset({"target", "gizmo", "jog", "elbow", "renew", "lease.renew"})
 #: How long before a deadline the setpoint of that tick is computed (at most this fraction
 #: of a period): publishing at the deadline then costs only the put.
 COMPUTE_LEAD_S = 0.0015
@@ -88,10 +90,12 @@ class _Mailbox:
 class StreamNode:
     """Zenoh, the commander and the tick loop of one robot's setpoint stream."""
 
-    def __init__(self, settings: StreamSettings, conn, scheduling: str = ""):
+    def __init__(self, settings: StreamSettings, conn, prioritize=None):
+        """``prioritize()`` raises the process's priority and says what took; it is called
+        just before the Zenoh session opens (its threads inherit it)."""
         self.settings = settings
         self.conn = conn
-        self.scheduling = scheduling
+        self.scheduling = "default scheduling"
         self.arm = arm = load_robot(settings.robot)
         self.rate_hz = float(settings.rate_hz)
         self.dt = 1.0 / self.rate_hz
@@ -110,6 +114,7 @@ class StreamNode:
         self._last: tuple[int, int, Setpoint] | None = None
         self._encoded: tuple[Setpoint, str, str] | None = None
         self._status_every = max(1, round(self.rate_hz / settings.status_hz))
+        self._rest_factor = max(1, round(settings.status_hz / 5.0))
         self.mailbox = _Mailbox(conn)
         robot = arm.id
         cfg = zenoh.Config.from_json5(settings.zenoh_config_json)
@@ -117,6 +122,8 @@ class StreamNode:
         if settings.ros2:
             from .ros2_bridge import Ros2Bridge, session_config
             session_config(cfg)
+        if prioritize is not None:  # after the imports and the model, before Zenoh's threads
+            self.scheduling = prioritize()
         self.session = s = bus.open_session(cfg)
         if settings.ros2:
             self.ros2 = Ros2Bridge(self)
@@ -302,8 +309,20 @@ class StreamNode:
                 out = Outcome(Code.OK, "stopping with a hold")
             else:
                 out = Outcome.refused(Code.BAD_INPUT, f"unknown op {op!r}")
-            status = self._status(now)
+            status = self._reply_status(now)
         return out, status
+
+    def _reply_status(self, now: float) -> dict:
+        """What changes with a command (lock held): target, lease, latch, mode. Light, so a
+        command handled just before a deadline keeps the tick waiting for the GIL as short as
+        can be; the front merges it into the last full status."""
+        c, target = self.commander, self.tracker.target
+        info = c.lease.info(now)
+        return {"partial": True, "mode": c.mode, "standby": c.standby,
+                "controller_online": c.controller.online, "estop": c.estop_latch.to_dict(),
+                "lease": {**info.to_dict(), "digest": info.digest},
+                "target": {"joints": target.tolist(), "version": self.tracker.version,
+                           "elbow_move": self.tracker.elbow_move is not None}}
 
     def _on_front_gone(self) -> None:
         with self.lock:
@@ -374,8 +393,12 @@ class StreamNode:
     def _publish_events(self, events) -> None:
         robot = self.arm.id
         for ev in events:
-            (log.warning if not ev.accepted or ev.kind.startswith("estop") else log.info)(
-                "%s", ev.log_line())
+            if not ev.accepted or ev.kind.startswith("estop"):
+                log.warning("%s", ev.log_line())
+            elif ev.kind in MOTION_COMMANDS:  # many a second while dragging: the trail has them
+                log.debug("%s", ev.log_line())
+            else:
+                log.info("%s", ev.log_line())
             try:
                 self._pub_events.put(ev.encode(robot))
             except zenoh.ZError as exc:
@@ -394,7 +417,9 @@ class StreamNode:
     def run(self) -> None:
         reader = threading.Thread(target=self._serve_front, name="stream-front", daemon=True)
         sender = threading.Thread(target=self.mailbox.run, name="stream-mailbox", daemon=True)
-        sys.setswitchinterval(0.0005)  # a Zenoh callback never keeps the tick waiting long
+        # A command handler or a Zenoh callback holding the GIL when the tick wakes hands it
+        # over within this (Python's default is 5 ms).
+        sys.setswitchinterval(0.0002)
         self._stopping_t: float | None = None
         sender.start()
         self.conn.send(("ready", {"pid": _pid(), "scheduling": self.scheduling}))
@@ -453,7 +478,10 @@ class StreamNode:
             if not standby and (estop_changed or (latched and now - last_estop_pub > 1.0)):
                 self._publish_estop()
                 last_estop_pub = now
-            if tick % self._status_every == 0:
+            # The full status for the front: at status_hz while anything moves, at 5 Hz at
+            # rest (only the controller's feedback drifts then).
+            resting = self.tracker.resting and not self.commander.pending_events
+            if tick % (self._status_every * (self._rest_factor if resting else 1)) == 0:
                 with self.lock:
                     status = self._status(now)
                 self.mailbox.status(status)

@@ -1,8 +1,9 @@
-"""The stream process's entry point: its scheduling first, then everything else.
+"""The stream process's entry point: its CPU and scheduling, then everything else.
 
 Started by the front with the ``spawn`` method (a process forked after a Zenoh session is
-open hangs in ``zenoh.open``). The CPU, the scheduling policy and the timer slack are set
-here, before numpy and Zenoh are imported, so every thread they start inherits them.
+open hangs in ``zenoh.open``). The CPU and the timer slack are set first; the real-time
+priority after the imports and the model load but before Zenoh opens its session, so every
+thread Zenoh and the stream start inherits it while start-up itself runs at normal priority.
 """
 
 from __future__ import annotations
@@ -21,14 +22,9 @@ log = logging.getLogger("hydroarm.stream")
 PR_SET_TIMERSLACK = 29
 
 
-def apply_scheduling(settings: StreamSettings) -> str:
-    """Pin, raise the priority and tighten the timer slack of this process; say what took.
-
-    ``auto``: SCHED_FIFO if the kernel allows it (root or CAP_SYS_NICE), else nice -10 if
-    allowed, else nothing. With SCHED_FIFO the stream sleeps plainly (a spinning RT thread
-    trips the kernel's RT throttling); the 1 ns timer slack makes plain sleeps precise for
-    ordinary scheduling too.
-    """
+def pin_and_tighten(settings: StreamSettings) -> list[str]:
+    """Pin this process to its CPU and set a 1 ns timer slack (plain sleeps become precise).
+    Done first: cheap, and everything after runs where it will run."""
     done = []
     if settings.cpu is not None:
         try:
@@ -42,6 +38,19 @@ def apply_scheduling(settings: StreamSettings) -> str:
             done.append("timer slack 1 ns")
     except (OSError, AttributeError):
         pass
+    return done
+
+
+def raise_priority(settings: StreamSettings) -> list[str]:
+    """SCHED_FIFO if the kernel allows it (root or CAP_SYS_NICE), else nice -10 if allowed
+    (``auto``); say what took.
+
+    Called after the imports and the model load (a real-time start-up would take the CPU from
+    every other stream on it for a second) and before Zenoh opens its session, so that Zenoh's
+    threads, and the stream's own, inherit it. With SCHED_FIFO the stream sleeps plainly (a
+    spinning RT thread trips the kernel's RT throttling).
+    """
+    done = []
     policy = settings.scheduling
     if policy in ("auto", "fifo"):
         try:
@@ -57,7 +66,7 @@ def apply_scheduling(settings: StreamSettings) -> str:
             done.append("nice -10")
         except OSError as exc:
             done.append(f"nice refused ({exc.strerror})")
-    return ", ".join(done) or "default scheduling"
+    return done
 
 
 def main(conn, settings: StreamSettings) -> None:
@@ -65,14 +74,15 @@ def main(conn, settings: StreamSettings) -> None:
     # A Ctrl-C at the terminal reaches the whole process group: the front decides when the
     # stream stops (after a hold), the stream does not die of it on its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    scheduling = apply_scheduling(settings)
+    pinned = pin_and_tighten(settings)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small matrices: no BLAS threads
     logging.basicConfig(level=settings.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
         from .node import StreamNode
 
-        node = StreamNode(settings, conn, scheduling)
+        node = StreamNode(settings, conn, lambda: ", ".join(pinned + raise_priority(settings))
+                          or "default scheduling")
     except Exception as exc:  # tell the front why, in words, then end
         log.exception("the stream could not start")
         with contextlib.suppress(OSError):
