@@ -10,7 +10,7 @@ topics itself. What goes on the wire, from rmw_zenoh's ``docs/design.md`` and it
   <type hash>``, e.g. ``0/chatter/std_msgs::msg::dds_::String_/RIHS01_df66...``.
 * **Payload**: CDR, little endian, behind the 4-byte encapsulation header ``00 01 00 00``
   (serialised here by ``rosbags``, whose Jazzy type store also gives the RIHS01 hashes).
-* **Attachment**, mandatory (rmw_zenoh drops samples without one), written with zenoh-ext's
+* **Attachment**, mandatory (rmw_zenoh drops samples without one), in zenoh-ext's
   serializer: int64 sequence number (from 1, per publisher), int64 source timestamp (ns since
   the UNIX epoch), the 16-byte publisher GID as a sequence (a 1-byte length 16, then the bytes):
   33 bytes, all little endian. Older layouts, not written here but read by
@@ -47,6 +47,7 @@ from __future__ import annotations
 import itertools
 import os
 import re
+import struct
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -254,12 +255,16 @@ class Attachment:
     publisher_gid: bytes
 
 
+#: The zenoh-ext serialisation of (int64, int64, 16 bytes): LE, LE, a 1-byte length, the bytes.
+_ATTACHMENT = struct.Struct(f"<qqB{GID_SIZE}s")
+
+
 def encode_attachment(sequence_number: int, source_timestamp_ns: int, gid: bytes) -> bytes:
-    """The current (Jazzy/Kilted/Rolling) attachment: 33 bytes, zenoh-ext serialised."""
+    """The current (Jazzy/Kilted/Rolling) attachment: 33 bytes, as zenoh-ext serialises it
+    (packed here with ``struct``, a tenth of ``z_serialize``'s cost: it runs every tick)."""
     if len(gid) != GID_SIZE:
         raise ValueError(f"a GID has {GID_SIZE} bytes, got {len(gid)}")
-    return zext.z_serialize((zext.Int64(sequence_number), zext.Int64(source_timestamp_ns),
-                             bytes(gid))).to_bytes()
+    return _ATTACHMENT.pack(sequence_number, source_timestamp_ns, GID_SIZE, gid)
 
 
 def decode_attachment(data: bytes) -> Attachment:
@@ -491,7 +496,11 @@ class Ros2Publisher:
     def put(self, msg: Any, stamp_ns: int | None = None) -> int:
         """Serialise ``msg`` (rosbags message or dict), attach, publish; returns its sequence
         number. ``stamp_ns``: the attachment's source timestamp (default now)."""
-        payload = encode_cdr(msg, self.msg_type)
+        return self.put_cdr(encode_cdr(msg, self.msg_type), stamp_ns)
+
+    def put_cdr(self, payload: bytes | bytearray, stamp_ns: int | None = None) -> int:
+        """Publish a payload already serialised (CDR with its 4-byte header), attached as
+        ``put`` does; returns its sequence number. For callers that encode ahead of time."""
         with self._lock:
             seq = self._seq
             self._seq += 1

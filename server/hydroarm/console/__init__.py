@@ -34,7 +34,7 @@ from ..dashboard import Dashboard
 from ..kinematics.rotations import quat_to_matrix
 from .controls import DEG, Controls
 from .operator import Operators
-from .page import PROXY_HEADER, TAB_HEADER, find_dir, mount_page
+from .page import PROXY_HEADER, TAB_HEADER, mount_page, package_dir
 from .scene import ArmScene
 
 log = logging.getLogger("hydroarm.console")
@@ -43,9 +43,10 @@ __all__ = ["Console"]
 
 
 def load_meshes(arm) -> tuple[list[trimesh.Trimesh], list[dict]]:
-    """Link and cylinder meshes: the GLB files in meshes/<robot>/ if there, else generated."""
+    """Link and cylinder meshes: the GLB files shipped for the robot (meshes/<robot>/) if there,
+    else generated from the model (a new model file gets meshes without drawing any)."""
     links, cylinders = meshlib.link_meshes(arm), meshlib.cylinder_meshes(arm)
-    folder = find_dir("HYDROARM_MESHES", "meshes")
+    folder = package_dir("HYDROARM_MESHES", "meshes_data")
     if folder is not None and (folder / arm.id).is_dir():
         d = folder / arm.id
         files = sorted(d.glob("link_*.glb"), key=lambda p: int(p.stem.split("_")[1]))
@@ -56,6 +57,9 @@ def load_meshes(arm) -> tuple[list[trimesh.Trimesh], list[dict]]:
                     f = d / f"{c['name']}_{part}.glb"
                     if f.exists():
                         c[part] = trimesh.load(f, force="mesh")
+            log.info("meshes for %s from %s", arm.id, d)
+            return links, cylinders
+    log.info("meshes for %s generated from its model file", arm.id)
     return links, cylinders
 
 
@@ -79,6 +83,8 @@ class Console:
         self._shown_target: np.ndarray | None = None
         self._strip_for: np.ndarray | None = None
         self._strip_busy = False
+        self._seen: tuple | None = None
+        self._slow_t = self._charts_t = -1.0
         self._stopped = threading.Event()
         self._frames_future = None
 
@@ -406,28 +412,36 @@ class Console:
         st = self.dashboard.status
         if st is None or st["setpoint"] is None:
             return
+        seen = (self.dashboard.stream.status_count, self.dashboard.stream_alive)
+        if seen == self._seen and k % 30:  # nothing new from the stream: nothing to draw
+            return
+        self._seen = seen
         sp, fb = st["setpoint"], st["feedback"]
         q_cmd = np.asarray(sp["joints"]["position"])
         x_cmd = np.asarray(sp["actuators"]["position"])
         q_meas = np.asarray(fb["joints"]["position"]) if fb else None
         x_meas = np.asarray(fb["actuators"]["position"]) if fb else None
         target = self.dashboard.target_joints()
+        slow = t - self._slow_t >= 0.1  # panels, charts and the gizmo check at ~10 Hz
         with self.server.atomic():
             self.scene.show_commanded(q_cmd)
             if q_meas is not None:
                 self.scene.show_measured(q_meas)
-            if not self._dragging and k % 3 == 0 and self.scene.gizmo_off_target(target):
+            if not self._dragging and slow and self.scene.gizmo_off_target(target):
                 self.scene.snap_gizmo(target)
         self.stats["frames"] += 1
-        if k % 3:
+        if not slow:
             return
+        charts = t - self._charts_t >= 0.2
+        self._slow_t = t
         self._history.append((t, x_cmd, x_meas))
         if self._shown_target is None or np.abs(target - self._shown_target).max() > 1e-9:
             self._sync_inputs()  # a target from REST or elsewhere: show it
         self.controls.show_status(self.dashboard.snapshot())
         self.controls.show_actuators(x_cmd)
         self._refresh_notes()
-        if k % 6 == 0:
+        if charts:
+            self._charts_t = t
             self.controls.show_charts(list(self._history), q_cmd, q_meas)
         if self.controls.elbow_slider is not None and not self._strip_busy and (
                 self._strip_for is None or np.abs(target - self._strip_for).max() > 1e-6):

@@ -35,6 +35,8 @@ log = logging.getLogger("hydroarm.stream")
 #: After a stall the stream publishes the ticks it owes back to back, up to this much; beyond
 #: it the ticks are skipped (seq jumps, ``skipped_ticks`` counts them).
 MAX_CATCH_UP_S = 0.05
+#: Accepted commands of these kinds are logged at DEBUG (the audit trail has every one).
+MOTION_COMMANDS = frozenset({"target", "gizmo", "jog", "elbow", "renew", "lease.renew"})
 #: How long before a deadline the setpoint of that tick is computed (at most this fraction
 #: of a period): publishing at the deadline then costs only the put.
 COMPUTE_LEAD_S = 0.0015
@@ -88,10 +90,12 @@ class _Mailbox:
 class StreamNode:
     """Zenoh, the commander and the tick loop of one robot's setpoint stream."""
 
-    def __init__(self, settings: StreamSettings, conn, scheduling: str = ""):
+    def __init__(self, settings: StreamSettings, conn, prioritize=None):
+        """``prioritize()`` raises the process's priority and says what took; it is called
+        just before the Zenoh session opens (its threads inherit it)."""
         self.settings = settings
         self.conn = conn
-        self.scheduling = scheduling
+        self.scheduling = "default scheduling"
         self.arm = arm = load_robot(settings.robot)
         self.rate_hz = float(settings.rate_hz)
         self.dt = 1.0 / self.rate_hz
@@ -110,29 +114,104 @@ class StreamNode:
         self._last: tuple[int, int, Setpoint] | None = None
         self._encoded: tuple[Setpoint, str, str] | None = None
         self._status_every = max(1, round(self.rate_hz / settings.status_hz))
+        self._rest_factor = max(1, round(settings.status_hz / 5.0))
         self.mailbox = _Mailbox(conn)
         robot = arm.id
-        self.session = s = bus.open_session(zenoh.Config.from_json5(settings.zenoh_config_json))
+        cfg = zenoh.Config.from_json5(settings.zenoh_config_json)
+        self.ros2 = None  # ROS 2 hook: the rmw_zenoh participant (ros2_bridge.py), --ros2
+        if settings.ros2:
+            from .ros2_bridge import Ros2Bridge, session_config
+            session_config(cfg)
+        if prioritize is not None:  # after the imports and the model, before Zenoh's threads
+            self.scheduling = prioritize()
+        self.session = s = bus.open_session(cfg)
+        if settings.ros2:
+            self.ros2 = Ros2Bridge(self)
         self._pub_joints = bus.publisher(s, bus.key(robot, "setpoint/joints"))
         self._pub_actuators = bus.publisher(s, bus.key(robot, "setpoint/actuators"))
         self._pub_estop = bus.publisher(s, bus.key(robot, "estop"))
         self._pub_events = s.declare_publisher(bus.key(robot, "events"),
                                                encoding=zenoh.Encoding.APPLICATION_JSON,
                                                congestion_control=zenoh.CongestionControl.BLOCK)
+        # One robot, one stream: dashboards are ordered by start time (the token's key); the
+        # oldest drives, the others stand by until it is gone.
+        self.token_id = f"{time.time_ns():019d}-{self.name}"
+        self._dashboards: set[str] = set()
+        self._other_controllers: set[str] = set()
+        self._elect(self._existing_dashboards())
         self._subs = [
             s.declare_subscriber(bus.key(robot, "state"), self._on_state),
             s.declare_subscriber(bus.key(robot, "estop"), self._on_estop),
             s.liveliness().declare_subscriber(bus.key(robot, "alive/controller"),
                                               self._on_controller_alive, history=True),
+            s.liveliness().declare_subscriber(bus.key(robot, "alive/dashboard/**"),
+                                              self._on_dashboard_alive, history=True),
+            s.liveliness().declare_subscriber(f"{bus.PREFIX}/*/alive/controller",
+                                              self._on_any_controller, history=True),
         ]
-        self._token = s.liveliness().declare_token(bus.key(robot, "alive/dashboard"))
+        self._token = s.liveliness().declare_token(
+            bus.key(robot, f"alive/dashboard/{self.token_id}"))
         pos_units, _ = bus.actuator_units(arm.actuator_kinds)
+        act_continuous = [bool(arm.continuous[j]) and k == "rotary"
+                          for k, j in zip(arm.actuator_kinds, arm.actuator_joints, strict=True)]
         self._templates = (
             bus.setpoint_template(robot=robot, kind="joints", names=arm.joint_names,
-                                  units=["rad"] * arm.dof),
+                                  units=["rad"] * arm.dof, source=self.name,
+                                  continuous=arm.continuous),
             bus.setpoint_template(robot=robot, kind="actuators", names=arm.actuator_names,
-                                  units=pos_units, actuator_kinds=arm.actuator_kinds),
+                                  units=pos_units, actuator_kinds=arm.actuator_kinds,
+                                  source=self.name, continuous=act_continuous),
         )
+
+    # -- one robot, one stream -------------------------------------------------------------
+    def _existing_dashboards(self) -> set[str]:
+        """Dashboards already up for this robot (asked once before the first tick, so a second
+        dashboard never publishes a single setpoint before it knows it must stand by)."""
+        found = set()
+        try:
+            for reply in self.session.liveliness().get(
+                    bus.key(self.arm.id, "alive/dashboard/**"), timeout=0.5):
+                if reply.ok is not None:
+                    found.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        except zenoh.ZError as exc:
+            log.warning("could not ask for other dashboards: %s", exc)
+        return found
+
+    def _elect(self, others: set[str]) -> None:
+        self._dashboards = {d for d in others if d != self.token_id}
+        older = sorted(d for d in self._dashboards if d < self.token_id)
+        active = older[0].split("-", 1)[1] if older else None
+        if older and not self.commander.standby:
+            log.warning("dashboard %s already drives %s: this one (%s) stands by until it is "
+                        "gone", active, self.arm.id, self.name)
+        self.commander.set_standby(bool(older), active)
+        self.active_dashboard = active or self.name
+
+    def _on_dashboard_alive(self, sample: zenoh.Sample) -> None:
+        token = str(sample.key_expr).rsplit("/", 1)[-1]
+        if token == self.token_id:
+            return
+        with self.lock:
+            others = set(self._dashboards)
+            if sample.kind == zenoh.SampleKind.PUT:
+                others.add(token)
+            else:
+                others.discard(token)
+            self._elect(others)
+
+    def _on_any_controller(self, sample: zenoh.Sample) -> None:
+        """Controllers of other robots on this network: said when ours is missing."""
+        robot = str(sample.key_expr).split("/")[1]
+        if robot == self.arm.id:
+            return
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                if robot not in self._other_controllers:
+                    log.warning("a controller for %s is online on this network; this dashboard "
+                                "drives %s", robot, self.arm.id)
+                self._other_controllers.add(robot)
+            else:
+                self._other_controllers.discard(robot)
 
     # -- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
     def _on_state(self, sample: zenoh.Sample) -> None:
@@ -145,10 +224,14 @@ class StreamNode:
             log.warning("ignored a malformed controller state: %s", exc)
             return
         with self.lock:
-            self.commander.on_controller_state(msg, time.monotonic())
+            if self.ros2 is None or self.ros2.native_state_allowed():  # ROS 2 hook
+                self.commander.on_controller_state(msg, time.monotonic())
 
     def _on_controller_alive(self, sample: zenoh.Sample) -> None:
         with self.lock:
+            if self.ros2 is not None:  # ROS 2 hook: it decides which controller counts
+                self.ros2.on_native_token(sample.kind == zenoh.SampleKind.PUT, time.monotonic())
+                return
             self.commander.on_controller_token(sample.kind == zenoh.SampleKind.PUT,
                                                time.monotonic())
 
@@ -158,9 +241,15 @@ class StreamNode:
             msg = bus.decode(sample.payload.to_bytes())
         except ValueError:
             return
+        source = str(msg.get("source", "?"))[:200]
+        if self.commander.standby and source == self.active_dashboard:
+            with self.lock:  # the active dashboard's latch is the latch: no flapping
+                self.commander.mirror_estop(msg.get("active") is True,
+                                            str(msg.get("reason", ""))[:200], source,
+                                            bus.now_ns())
+            return
         if msg.get("active") is True and msg.get("source") != self.name:
             relayed = msg.get("dashboard") is not None  # a press our front (or another) relays
-            source = str(msg.get("source", "?"))[:200]
             with self.lock:
                 self.commander.estop(str(msg.get("reason", "remote e-stop"))[:200],
                                      source if relayed else f"zenoh {source}", bus.now_ns(),
@@ -203,7 +292,7 @@ class StreamNode:
                                       kw.get("kind", "target"))
             elif op == "elbow":
                 out = c.elbow(kw["pose"], kw["elbow"], kw["joints"], kw.get("lease"),
-                              kw["source"], now)
+                              kw["source"], now, kw.get("interval"))
             elif op == "hold":
                 out = c.hold(kw.get("reason", "hold requested"), kw["source"])
             elif op == "estop":
@@ -220,8 +309,20 @@ class StreamNode:
                 out = Outcome(Code.OK, "stopping with a hold")
             else:
                 out = Outcome.refused(Code.BAD_INPUT, f"unknown op {op!r}")
-            status = self._status(now)
+            status = self._reply_status(now)
         return out, status
+
+    def _reply_status(self, now: float) -> dict:
+        """What changes with a command (lock held): target, lease, latch, mode. Light, so a
+        command handled just before a deadline keeps the tick waiting for the GIL as short as
+        can be; the front merges it into the last full status."""
+        c, target = self.commander, self.tracker.target
+        info = c.lease.info(now)
+        return {"partial": True, "mode": c.mode, "standby": c.standby,
+                "controller_online": c.controller.online, "estop": c.estop_latch.to_dict(),
+                "lease": {**info.to_dict(), "digest": info.digest},
+                "target": {"joints": target.tolist(), "version": self.tracker.version,
+                           "elbow_move": self.tracker.elbow_move is not None}}
 
     def _on_front_gone(self) -> None:
         with self.lock:
@@ -253,8 +354,11 @@ class StreamNode:
         info = c.lease.info(now)
         target = self.tracker.target
         return {
-            "robot": arm.id, "name": self.name, "controller_online": c.controller.online,
+            "robot": arm.id, "name": self.name, "epoch": c.epoch,
+            "controller_online": c.controller.online,
             "estop": c.estop_latch.to_dict(), "mode": c.mode, "standby": c.standby,
+            "active_dashboard": self.active_dashboard,
+            "other_controllers": sorted(self._other_controllers),
             "rate_hz": self.rate_hz, "measured_rate_hz": rate,
             "lease": {**info.to_dict(), "digest": info.digest},
             "target": {"joints": target.tolist(), "version": self.tracker.version,
@@ -263,6 +367,7 @@ class StreamNode:
             "setpoint": setpoint, "feedback": c.controller.feedback,
             "stream": {**self.stats, "refused": c.stats.refused, "accepted": c.stats.accepted,
                        "lease_lapses": c.stats.lease_lapses, "scheduling": self.scheduling,
+                       "elbow_aborts": self.tracker.elbow_aborts,
                        "pid": _pid()},
         }
 
@@ -276,19 +381,24 @@ class StreamNode:
 
     def _encode(self, sp: Setpoint) -> tuple[str, str]:
         cached = self._encoded
-        if cached is not None and cached[0] is sp:  # at rest the tracker returns the same one
+        sync = (self.commander.epoch, self.commander.synced_to)
+        if cached is not None and cached[0] is sp and cached[3] == sync:  # at rest: the same
             return cached[1], cached[2]
         tj, ta = self._templates
-        j = tj.fill(sp.mode, sp.joints, sp.joint_velocity)
-        a = ta.fill(sp.mode, sp.actuators, sp.actuator_velocity)
-        self._encoded = (sp, j, a)
+        j = tj.fill(sp.mode, sp.joints, sp.joint_velocity, *sync)
+        a = ta.fill(sp.mode, sp.actuators, sp.actuator_velocity, *sync)
+        self._encoded = (sp, j, a, sync)
         return j, a
 
     def _publish_events(self, events) -> None:
         robot = self.arm.id
         for ev in events:
-            (log.warning if not ev.accepted or ev.kind.startswith("estop") else log.info)(
-                "%s", ev.log_line())
+            if not ev.accepted or ev.kind.startswith("estop"):
+                log.warning("%s", ev.log_line())
+            elif ev.kind in MOTION_COMMANDS:  # many a second while dragging: the trail has them
+                log.debug("%s", ev.log_line())
+            else:
+                log.info("%s", ev.log_line())
             try:
                 self._pub_events.put(ev.encode(robot))
             except zenoh.ZError as exc:
@@ -301,11 +411,15 @@ class StreamNode:
                                                  reason=e.reason, source=self.name))
         except zenoh.ZError as exc:
             log.error("could not publish the e-stop: %s", exc)
+        if self.ros2 is not None:  # ROS 2 hook
+            self.ros2.publish_estop(e.active)
 
     def run(self) -> None:
         reader = threading.Thread(target=self._serve_front, name="stream-front", daemon=True)
         sender = threading.Thread(target=self.mailbox.run, name="stream-mailbox", daemon=True)
-        sys.setswitchinterval(0.0005)  # a Zenoh callback never keeps the tick waiting long
+        # A command handler or a Zenoh callback holding the GIL when the tick wakes hands it
+        # over within this (Python's default is 5 ms).
+        sys.setswitchinterval(0.0002)
         self._stopping_t: float | None = None
         sender.start()
         self.conn.send(("ready", {"pid": _pid(), "scheduling": self.scheduling}))
@@ -333,12 +447,18 @@ class StreamNode:
             now = time.monotonic()
             sp, events, estop_changed = self._compute(now)
             j, a = self._encode(sp)
+            if self.ros2 is not None:  # ROS 2 hook: its CDR before the deadline
+                self.ros2.prepare(sp)
             _sleep_until(deadline)
             stamp = bus.now_ns()
             seq = tick + 1
-            self._pub_joints.put(j % (seq, stamp))
-            self._pub_actuators.put(a % (seq, stamp))
+            standby = self.commander.standby
+            if not standby:  # one robot, one stream: a standing-by dashboard publishes nothing
+                self._pub_joints.put(j % (seq, stamp))
+                self._pub_actuators.put(a % (seq, stamp))
             t_pub = time.perf_counter()
+            if self.ros2 is not None:  # ROS 2 hook: its puts right after the JSON ones
+                self.ros2.publish(stamp)
             late = t_pub - deadline
             st = self.stats
             st["ticks"] += 1
@@ -355,10 +475,13 @@ class StreamNode:
             if events:
                 self._publish_events(events)
             latched = self.commander.estop_latch.active
-            if estop_changed or (latched and now - last_estop_pub > 1.0):
+            if not standby and (estop_changed or (latched and now - last_estop_pub > 1.0)):
                 self._publish_estop()
                 last_estop_pub = now
-            if tick % self._status_every == 0:
+            # The full status for the front: at status_hz while anything moves, at 5 Hz at
+            # rest (only the controller's feedback drifts then).
+            resting = self.tracker.resting and not self.commander.pending_events
+            if tick % (self._status_every * (self._rest_factor if resting else 1)) == 0:
                 with self.lock:
                     status = self._status(now)
                 self.mailbox.status(status)
@@ -379,6 +502,8 @@ class StreamNode:
     def _close(self) -> None:
         self._stop.set()
         try:
+            if self.ros2 is not None:  # ROS 2 hook
+                self.ros2.close()
             self._token.undeclare()
             for sub in self._subs:
                 sub.undeclare()
