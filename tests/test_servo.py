@@ -271,3 +271,109 @@ def test_a_rate_command_is_refused_while_estopped_and_stopped_by_it(hydm6):
     frozen = tr.step().joints
     assert not tr.rate(RateCommand(linear=(0.05, 0, 0)))
     assert np.array_equal(tr.step().joints, frozen)
+
+
+# -- the authority: Commander.rate (pure: time passed in) ---------------------------------------
+def online_commander(arm, rate_hz: float = 200.0, rate_timeout_s: float = 0.1):
+    from hydroarm.command import Commander
+
+    tr = Tracker(arm, rate_hz, arm.home)
+    c = Commander(arm, tr, lease_ttl_s=60.0, rate_timeout_s=rate_timeout_s)
+    c.on_controller_token(True, 0.0)
+    c.on_controller_state({"joints": {"position": arm.home.tolist()}, "source": "sim"}, 0.0)
+    lease = c.take("tests", "tests", 0.0).lease
+    c.take_events()
+    return c, tr, lease
+
+
+def drive(c, tr, msg, seconds: float, t0: float, every_s: float = 0.02, kind: str = "twist"):
+    """Send msg every every_s (None: nothing) while ticking; (setpoints, outcomes, t end)."""
+    dt = tr.gen.dt
+    n_every = max(1, round(every_s / dt))
+    sps, outs = [], []
+    t = t0
+    for k in range(round(seconds / dt)):
+        if k % n_every == 0:  # the controller keeps reporting
+            c.on_controller_state({"joints": {"position": tr.joints.tolist()}, "source": "sim"},
+                                  t)
+        if msg is not None and k % n_every == 0:
+            outs.append(c.rate(kind, msg, "zenoh test", t))
+        sps.append(c.tick(t))
+        t += dt
+    return sps, outs, t
+
+
+def test_commander_rate_needs_the_lease_and_moves_only_when_enabled(hydm6):
+    c, tr, lease = online_commander(hydm6)
+    q0 = tr.step().joints.copy()
+    twist = {"lease": lease, "enable": True, "linear": [0.05, 0.0, 0.0], "frame": "base"}
+    bad = [({**twist, "lease": None}, "no_lease"), ({**twist, "lease": "forged"}, "stale_lease"),
+           ({**twist, "linear": [float("nan"), 0, 0]}, "bad_input"),
+           ({**twist, "linear": [0.05, 0]}, "bad_input"), ({**twist, "frame": "moon"}, "bad_input"),
+           ({**twist, "elbow_rate": 0.01}, "bad_input"), ("not an object", "no_lease")]
+    t = 0.0
+    for msg, code in bad:
+        sps, outs, t = drive(c, tr, msg, 0.3, t)
+        assert {o.code.value for o in outs} == {code}, (msg, outs[0])
+        assert all(np.array_equal(s.joints, q0) for s in sps)
+    sps, outs, t = drive(c, tr, {**twist, "enable": False}, 0.3, t)
+    assert all(o.accepted for o in outs) and all(np.array_equal(s.joints, q0) for s in sps)
+    # refusals are recorded (each code), but not 50 a second: 105 refused messages, <= 6 events
+    events = c.take_events()
+    refused = [e for e in events if not e.accepted]
+    assert {e.code.value for e in refused} == {"no_lease", "stale_lease", "bad_input"}
+    assert len(refused) <= 6 and all(e.kind == "rate.twist" for e in refused)
+    assert c.stats.refused == 105
+    sps, outs, t = drive(c, tr, twist, 0.5, t)
+    assert all(o.accepted for o in outs) and not np.array_equal(sps[-1].joints, q0)
+    events = c.take_events()
+    assert [e.kind for e in events] == ["rate.start"]  # one event for 25 messages
+    # a NaN from the holder while moving: a jerk-limited stop, recorded
+    sps, outs, t = drive(c, tr, {**twist, "angular": [0, float("inf"), 0]}, 1.0, t)
+    assert outs[0].code.value == "bad_input"
+    assert np.abs(sps[-1].actuator_velocity).max() == 0.0 and tr.mode == HOLD
+    kinds = [e.kind for e in c.take_events()]
+    assert "rate.stop" in kinds and "rate.twist" in kinds
+    check_limits(hydm6, tr, sps)
+
+
+def test_commander_dead_man_by_the_clock(hydm6):
+    """Messages stop: the commander's clock stops the motion after rate_timeout_s even if the
+    stream ticks slower than it should (here: one tick per 30 ms of clock at 200 Hz)."""
+    c, tr, lease = online_commander(hydm6, rate_timeout_s=0.1)
+    tr.step()
+    twist = {"lease": lease, "enable": True, "linear": [0.0, 0.05, 0.0]}
+    _, _, t = drive(c, tr, twist, 0.6, 0.0)
+    c.take_events()
+    stopped_at = None
+    for k in range(200):
+        t += 0.03  # a slow stream: the servo's tick count alone would take 3x as long
+        c.on_controller_state({"joints": {"position": tr.joints.tolist()}, "source": "sim"}, t)
+        c.tick(t)
+        if stopped_at is None and c.rate_session is not None and c.rate_session.stopping:
+            stopped_at = k
+    assert stopped_at is not None and stopped_at * 0.03 <= 0.1 + 0.03
+    assert "dead-man" in c.rate_session.stopping if c.rate_session else True
+    events = c.take_events()
+    stop = [e for e in events if e.kind == "rate.stop"]
+    assert len(stop) == 1 and "dead-man" in stop[0].message
+    assert tr.mode == HOLD and np.abs(tr.step().actuator_velocity).max() == 0.0
+
+
+def test_commander_estop_and_takeover_end_the_rate_motion(hydm6):
+    c, tr, lease = online_commander(hydm6)
+    tr.step()
+    twist = {"lease": lease, "enable": True, "linear": [0.05, 0.0, 0.0]}
+    _, _, t = drive(c, tr, twist, 0.4, 0.0)
+    c.estop("test", "tests", 0)
+    c.tick(t)
+    assert c.rate_session is None and tr.mode != RATE
+    assert any(e.kind == "rate.stop" and "e-stop" in e.message for e in c.take_events())
+    assert c.rate("twist", twist, "zenoh test", t).code.value == "estop_latched"
+    assert c.reset_estop(lease, "tests", t).accepted
+    _, outs, t = drive(c, tr, twist, 0.3, t)
+    assert outs[-1].accepted and tr.mode == RATE
+    c.take("other", "other", t, force=True)  # a take-over: the old holder's stick is stale
+    _, outs, t = drive(c, tr, twist, 1.5, t)
+    assert all(o.code.value == "stale_lease" for o in outs)
+    assert tr.mode == HOLD and np.abs(tr.step().actuator_velocity).max() == 0.0

@@ -13,7 +13,7 @@ Pure: no I/O, no threads, time passed in. The stream process calls it under one 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -21,7 +21,12 @@ from ..motion import ESTOP, Tracker
 from ..robot import Robot
 from .events import Event
 from .lease import Lease, digest
+from .rate import RateError, describe, lease_of, parse
 from .reasons import Code
+
+#: A refused rate command of the same kind, source and code is recorded once per this (s):
+#: a stick publisher without the lease sends 50 a second, the audit trail keeps a count.
+RATE_REFUSAL_EVERY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -83,13 +88,35 @@ class Stats:
     extra: dict = field(default_factory=dict)
 
 
+@dataclass
+class RateSession:
+    """One rate motion, from its first enabled message to its stop (for the audit trail:
+    its start and its end are events, the messages in between are counted)."""
+
+    kind: str  # "twist" | "joint_rates"
+    source: str
+    holder: str | None
+    started: float
+    last_t: float  # when its newest message came (the dead-man's clock)
+    messages: int = 1
+    command: dict = field(default_factory=dict)  # the newest command (describe())
+    stopping: str | None = None  # why it is braking, once it is
+
+
 class Commander:
     """Lease, e-stop latch, controller state, and the commands that move the arm."""
 
     def __init__(self, arm: Robot, tracker: Tracker, *, lease_ttl_s: float = 5.0,
-                 controller_timeout_s: float = 1.0, name: str = "dashboard"):
+                 controller_timeout_s: float = 1.0, name: str = "dashboard",
+                 rate_timeout_s: float = 0.1):
         self.arm = arm
         self.tracker = tracker
+        if not rate_timeout_s > 0:
+            raise ValueError(f"rate timeout must be positive, got {rate_timeout_s}")
+        self.rate_timeout_s = float(rate_timeout_s)
+        tracker.servo_settings = replace(tracker.servo_settings, timeout_s=self.rate_timeout_s)
+        self.rate_session: RateSession | None = None  # the rate motion running, if any
+        self._rate_refusals: dict[tuple, list] = {}  # (kind, source, code) -> [last t, count]
         self.lease = Lease(lease_ttl_s)
         self.estop_latch = EstopLatch()
         self.controller = ControllerLink(timeout_s=controller_timeout_s)
@@ -249,6 +276,84 @@ class Commander:
         return self._record("estop.reset", source, Outcome(
             Code.OK, "e-stop released: holding", self.lease.holder))
 
+    # -- rate control ----------------------------------------------------------------------
+    def rate(self, kind: str, msg, source: str, now: float) -> Outcome:
+        """A rate command (``kind`` "twist" or "joint_rates", ``msg`` the decoded JSON object
+        with its ``lease``; see ``command.rate``): follow it for ``rate_timeout_s``.
+
+        Needs the lease like any moving command; refused ones change nothing. ``enable``
+        false, or a message from the holder that cannot be followed (not finite, wrong
+        size), brings a running rate motion to a jerk-limited stop. Events: the start and
+        the stop of a rate motion and its refusals (throttled), not every message."""
+        refusal = self._may_move(lease_of(msg), now)
+        if refusal is not None:
+            return self._refuse_rate(kind, source, refusal, now)
+        try:
+            enable, cmd = parse(kind, msg, self.arm.dof, self.arm.redundant)
+        except RateError as exc:
+            self._stop_rate(f"malformed command from {source}", now)
+            return self._refuse_rate(kind, source, Outcome.refused(Code.BAD_INPUT, str(exc)),
+                                     now)
+        if not enable:
+            self._stop_rate(f"enable released by {source}", now)
+            return Outcome(Code.OK, "enable false: stopping", self.lease.holder,
+                           version=self.tracker.version)
+        self._check_rate_end()
+        session = self.rate_session
+        if not self.tracker.rate(cmd):
+            return self._refuse_rate(kind, source, Outcome.refused(Code.ESTOP_LATCHED), now)
+        described = describe(cmd)
+        if session is None or session.kind != kind or session.stopping is not None:
+            if session is not None:  # a change of kind (or a restart while braking)
+                self._end_rate_session(session.stopping or f"{kind} took over")
+            self.rate_session = RateSession(kind, source, self.lease.holder, now, now,
+                                            command=described)
+            self._record("rate.start", source, Outcome(
+                Code.OK, f"{kind} from {source}", self.lease.holder,
+                version=self.tracker.version), command=described)
+        else:
+            session.last_t = now
+            session.messages += 1
+            session.command = described
+        return Outcome(Code.OK, "following", self.lease.holder, version=self.tracker.version)
+
+    def _refuse_rate(self, kind: str, source: str, out: Outcome, now: float) -> Outcome:
+        """Record a refused rate command, at most once a second per kind, source and code."""
+        self.stats.refused += 1
+        key = (kind, source, out.code)
+        seen = self._rate_refusals.get(key)
+        if seen is None or now - seen[0] >= RATE_REFUSAL_EVERY_S:
+            suppressed = seen[1] if seen is not None else 0
+            self._rate_refusals[key] = [now, 0]
+            if len(self._rate_refusals) > 64:  # many sources: forget the oldest
+                oldest = min(self._rate_refusals, key=lambda k: self._rate_refusals[k][0])
+                self._rate_refusals.pop(oldest)
+            self.stats.refused -= 1  # _record counts it
+            self._record(f"rate.{kind}", source, out, suppressed=suppressed)
+        else:
+            seen[1] += 1
+        return out
+
+    def _stop_rate(self, reason: str, now: float) -> None:
+        session = self.rate_session
+        if session is not None and session.stopping is None:
+            session.stopping = reason
+            self.tracker.rate_stop(reason)
+        self._check_rate_end()
+
+    def _check_rate_end(self) -> None:
+        """Record the end of the rate session once the tracker has left rate control (stopped,
+        e-stopped, held, or a target took over)."""
+        session = self.rate_session
+        if session is not None and not self.tracker.rate_active:
+            self._end_rate_session(self.tracker.rate_ended or session.stopping or "ended")
+
+    def _end_rate_session(self, reason: str) -> None:
+        session, self.rate_session = self.rate_session, None
+        self._record("rate.stop", session.source, Outcome(
+            Code.OK, f"{session.kind}: {reason}", self.lease.holder),
+            messages=session.messages)
+
     # -- stopping: open to everyone ---------------------------------------------------------
     def estop(self, reason: str, source: str, now_ns: int, record_repeat: bool = True,
               press: str | None = None) -> bool:
@@ -274,6 +379,8 @@ class Commander:
     def hold(self, reason: str, source: str) -> Outcome:
         """A smooth stop where the arm is (an operator left, the front went away, ...)."""
         self.tracker.hold()
+        if self.rate_session is not None and self.rate_session.stopping is None:
+            self.rate_session.stopping = reason
         return self._record("hold", source, Outcome(Code.OK, reason))
 
     # -- one robot, one stream ---------------------------------------------------------------
@@ -362,7 +469,17 @@ class Commander:
         link = self.controller
         if link.online and now - link.feedback_t > link.timeout_s:
             self._set_online(False, f"no state for {link.timeout_s:g} s")
-        return self.tracker.step()
+        session = self.rate_session
+        if session is not None and session.stopping is None \
+                and now - session.last_t > self.rate_timeout_s:
+            # the dead-man by the clock (the servo also counts ticks: a stalled stream that
+            # skips ticks still stops on time)
+            self._stop_rate(f"no rate command for {1e3 * self.rate_timeout_s:.0f} ms "
+                            "(dead-man)", now)
+        sp = self.tracker.step()
+        if session is not None:
+            self._check_rate_end()
+        return sp
 
     # -- reading ----------------------------------------------------------------------------
     def _elbow_of(self, q: np.ndarray) -> float | None:

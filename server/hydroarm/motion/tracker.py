@@ -62,6 +62,11 @@ class Tracker:
         return self.gen.mode
 
     @property
+    def rate_active(self) -> bool:
+        """A rate motion runs (or waits for the arm to slow down to start)."""
+        return self.rate_move is not None or self._rate_pending is not None
+
+    @property
     def joints(self) -> np.ndarray:
         """The last commanded joints."""
         return self.gen.joints
