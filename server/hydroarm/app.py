@@ -41,6 +41,10 @@ def add_commands(sub) -> None:
                         "renewal (default 5)")
     p.add_argument("--controller-timeout", type=float, default=1.0,
                    help="hold when the controller's state is older than this, s (default 1)")
+    p.add_argument("--rate-timeout", type=float, default=0.1,
+                   help="dead-man of rate commands (command/twist, command/joint_rates, the "
+                        "console's stick): stop, jerk-limited, after this many s without "
+                        "one (default 0.1)")
     p.add_argument("--stream-cpu", default="auto",
                    help="CPU for the stream process: auto (the last one, with 2 or more), "
                         "none, or a number")
@@ -156,6 +160,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
                              config_file=args.zenoh_config)
     token = args.token or os.environ.get("HYDROARM_TOKEN") or new_token()
     stream_options = _ros2_options(args)
+    if not args.rate_timeout > 0:
+        raise SystemExit("--rate-timeout must be positive")
+    stream_options["rate_timeout_s"] = args.rate_timeout
     dashboard = Dashboard(arm, cfg, rate_hz=args.rate, lease_ttl_s=args.lease_ttl,
                           controller_timeout_s=args.controller_timeout,
                           stream_cpu=_stream_cpu(args.stream_cpu),

@@ -345,6 +345,17 @@ class Dashboard:
     def reset_estop(self, lease: str | None, source: str) -> Outcome:
         return self._call("reset_estop", lease=lease, source=source)
 
+    # -- rate control (boom-tip) -------------------------------------------------------------
+    def rate(self, kind: str, msg: dict, lease: str | None, source: str) -> Outcome:
+        """A rate command (``kind`` "twist" or "joint_rates", ``msg`` the JSON of the Zenoh
+        key ``command/<kind>``) with this lease: the stream takes it down the same path as one
+        from Zenoh. Send it again within the dead-man timeout (~50 Hz) to keep moving.
+        Nothing is checked or recorded here: the stream refuses (throttled), so a 50 Hz
+        stick without the lease does not flood the audit trail."""
+        if kind not in ("twist", "joint_rates") or not isinstance(msg, dict):
+            return Outcome.refused(Code.BAD_INPUT, "a rate command is a twist or joint rates")
+        return self._call("rate", kind=kind, msg={**msg, "lease": lease}, source=source)
+
     # -- stopping: open to everyone ----------------------------------------------------------
     def estop(self, reason: str, source: str) -> Outcome:
         """Latch the e-stop: over Zenoh to the controller and the stream at once, and over the

@@ -265,6 +265,18 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
         out = dashboard.set_elbow(body.elbow, lease, source_of(request))
         return answer(out, joints=list(out.joints) if out.joints else None, elbow=out.elbow)
 
+    @app.post("/api/rate/{kind}", responses=REFUSED)
+    def rate(request: Request, kind: str, body: dict[str, Any],
+             lease: str | None = Header(None, alias=LEASE_HEADER)):
+        """A rate command, ``kind`` "twist" or "joint_rates": the JSON of the Zenoh key
+        ``command/<kind>`` (its schema is shipped), the lease in the header (or its ``lease``
+        field). Hold-to-run: send it ~50 times a second; more than the dead-man timeout
+        (default 100 ms) without one stops the arm, jerk-limited."""
+        if kind not in ("twist", "joint_rates"):
+            return JSONResponse({"detail": "kind is twist or joint_rates"}, status_code=404)
+        out = dashboard.rate(kind, body, lease or body.get("lease"), source_of(request))
+        return answer(out)
+
     @app.post("/api/hold")
     def hold(request: Request, body: HoldBody | None = None):
         """A smooth, jerk-limited stop where the arm is (no lease needed: it only stops)."""

@@ -14,7 +14,8 @@ SCHEMA_VERSION = 1
 
 
 def schema(name: str) -> dict:
-    """A shipped JSON Schema: ``setpoint``, ``state`` or ``estop``."""
+    """A shipped JSON Schema: ``setpoint``, ``state``, ``estop``, ``events``,
+    ``command_twist`` or ``command_joint_rates``."""
     text = resources.files("hydroarm").joinpath("schemas", f"{name}.schema.json").read_text()
     return json.loads(text)
 
@@ -125,6 +126,33 @@ def encode_estop(*, robot: str, active: bool, reason: str, source: str,
     if press is not None:
         msg["press"] = press
     return json.dumps(msg, separators=(",", ":")).encode()
+
+
+def encode_twist(*, lease: str | None, linear=(0.0, 0.0, 0.0), angular=(0.0, 0.0, 0.0),
+                 frame: str = "base", enable: bool = True, seq: int = 0,
+                 elbow_rate: float | None = None, elbow: str | None = None,
+                 source: str | None = None) -> bytes:
+    """A ``command/twist`` message (``command_twist.schema.json``)."""
+    msg: dict[str, Any] = {"schema": SCHEMA_VERSION, "seq": seq, "stamp_ns": now_ns(),
+                           "lease": lease, "frame": frame, "linear": _floats(linear),
+                           "angular": _floats(angular), "enable": enable}
+    if elbow_rate is not None:
+        msg["elbow_rate"] = float(elbow_rate)
+    if elbow is not None:
+        msg["elbow"] = elbow
+    if source is not None:
+        msg["source"] = source
+    return json.dumps(msg).encode()
+
+
+def encode_joint_rates(*, lease: str | None, velocity, enable: bool = True, seq: int = 0,
+                       source: str | None = None) -> bytes:
+    """A ``command/joint_rates`` message (``command_joint_rates.schema.json``)."""
+    msg: dict[str, Any] = {"schema": SCHEMA_VERSION, "seq": seq, "stamp_ns": now_ns(),
+                           "lease": lease, "velocity": _floats(velocity), "enable": enable}
+    if source is not None:
+        msg["source"] = source
+    return json.dumps(msg).encode()
 
 
 def decode(payload: bytes | bytearray | memoryview) -> dict:

@@ -317,6 +317,11 @@ class Commander:
             session.command = described
         return Outcome(Code.OK, "following", self.lease.holder, version=self.tracker.version)
 
+    def refuse_rate(self, kind: str, source: str, detail: str, now: float) -> Outcome:
+        """A rate message that could not even be read (not JSON): refused, recorded like the
+        others (throttled); it moves nothing and stops nothing (whose it is, is unknown)."""
+        return self._refuse_rate(kind, source, Outcome.refused(Code.BAD_INPUT, detail), now)
+
     def _refuse_rate(self, kind: str, source: str, out: Outcome, now: float) -> Outcome:
         """Record a refused rate command, at most once a second per kind, source and code."""
         self.stats.refused += 1

@@ -15,6 +15,7 @@ over a pipe. If the front goes away the arm holds, then the node ends.
 from __future__ import annotations
 
 import collections
+import functools
 import gc
 import logging
 import math
@@ -104,9 +105,10 @@ class StreamNode:
         self.tracker = Tracker(arm, self.rate_hz, arm.home)
         self.commander = Commander(arm, self.tracker, lease_ttl_s=settings.lease_ttl_s,
                                    controller_timeout_s=settings.controller_timeout_s,
-                                   name=settings.name)
+                                   name=settings.name, rate_timeout_s=settings.rate_timeout_s)
         self.stats = {"ticks": 0, "late_ticks": 0, "skipped_ticks": 0, "max_late_s": 0.0,
-                      "clamps": 0, "started_ns": time.time_ns()}
+                      "clamps": 0, "started_ns": time.time_ns(), "rate_messages": 0,
+                      "rate_malformed": 0, "rate_refused": 0}
         self._intervals = collections.deque(maxlen=max(100, int(self.rate_hz)))
         self._stop = threading.Event()
         self._front_gone = False
@@ -142,6 +144,10 @@ class StreamNode:
         self._subs = [
             s.declare_subscriber(bus.key(robot, "state"), self._on_state),
             s.declare_subscriber(bus.key(robot, "estop"), self._on_estop),
+            s.declare_subscriber(bus.key(robot, "command/twist"),
+                                 functools.partial(self._on_rate, "twist")),
+            s.declare_subscriber(bus.key(robot, "command/joint_rates"),
+                                 functools.partial(self._on_rate, "joint_rates")),
             s.liveliness().declare_subscriber(bus.key(robot, "alive/controller"),
                                               self._on_controller_alive, history=True),
             s.liveliness().declare_subscriber(bus.key(robot, "alive/dashboard/**"),
@@ -255,6 +261,38 @@ class StreamNode:
                                      source if relayed else f"zenoh {source}", bus.now_ns(),
                                      record_repeat=False, press=_press_id(msg))
 
+    def _on_rate(self, kind: str, sample: zenoh.Sample) -> None:
+        """A rate command from any peer (``command/twist``, ``command/joint_rates``): read,
+        then to the commander under the lock (cheap: a running rate motion just takes the new
+        rates; the servo's work is done in the tick)."""
+        now = time.monotonic()
+        try:
+            msg = bus.decode(sample.payload.to_bytes())
+        except ValueError as exc:
+            with self.lock:
+                self.stats["rate_messages"] += 1
+                self.stats["rate_malformed"] += 1
+                self.stats["rate_refused"] += 1
+                self.commander.refuse_rate(kind, f"zenoh command/{kind}",
+                                           f"not a JSON object: {exc}"[:200], now)
+            return
+        name = msg.get("source")
+        source = f"zenoh {name[:64]}" if isinstance(name, str) and name else \
+            f"zenoh command/{kind}"
+        with self.lock:
+            self._rate(kind, msg, source, now)
+
+    def _rate(self, kind: str, msg, source: str, now: float) -> Outcome:
+        """Every rate command, from Zenoh or the front, takes this one path (lock held)."""
+        st = self.stats
+        st["rate_messages"] += 1
+        out = self.commander.rate(kind, msg, source, now)
+        if not out.accepted:
+            st["rate_refused"] += 1
+            if out.code is Code.BAD_INPUT:
+                st["rate_malformed"] += 1
+        return out
+
     # -- commands from the front (the reader thread) ---------------------------------------
     def _serve_front(self) -> None:
         while not self._stop.is_set():
@@ -293,6 +331,8 @@ class StreamNode:
             elif op == "elbow":
                 out = c.elbow(kw["pose"], kw["elbow"], kw["joints"], kw.get("lease"),
                               kw["source"], now, kw.get("interval"))
+            elif op == "rate":
+                out = self._rate(str(kw["kind"]), kw["msg"], kw["source"], now)
             elif op == "hold":
                 out = c.hold(kw.get("reason", "hold requested"), kw["source"])
             elif op == "estop":
@@ -365,11 +405,30 @@ class StreamNode:
                        "elbow": float(arm.elbow(target)) if arm.redundant else None,
                        "elbow_move": self.tracker.elbow_move is not None},
             "setpoint": setpoint, "feedback": c.controller.feedback,
+            "rate": self._rate_status(),
             "stream": {**self.stats, "refused": c.stats.refused, "accepted": c.stats.accepted,
                        "lease_lapses": c.stats.lease_lapses, "scheduling": self.scheduling,
                        "elbow_aborts": self.tracker.elbow_aborts,
                        "pid": _pid()},
         }
+
+    def _rate_status(self) -> dict | None:
+        """The rate motion, if one runs: what was commanded and how much of it is followed."""
+        session, move = self.commander.rate_session, self.tracker.rate_move
+        if session is None and move is None:
+            return None
+        out = {"active": session is not None and session.stopping is None,
+               "source": session.source if session else None,
+               "command": session.command if session else None,
+               "messages": session.messages if session else 0,
+               "stopping": session.stopping if session else None,
+               "timeout_s": self.commander.rate_timeout_s}
+        if move is not None:
+            cond = move.cond
+            out.update(scale=float(move.scale), limited_by=move.limited_by,
+                       cond=float(cond) if math.isfinite(cond) else None,
+                       braking=bool(move.stopping), reason=move.reason)
+        return out
 
     # -- the tick loop ---------------------------------------------------------------------
     def _compute(self, now: float) -> tuple[Setpoint, list, bool]:

@@ -3,7 +3,7 @@
 The front spawns the stream with ``StreamSettings`` and talks to it over one duplex pipe:
 
 * front -> stream: ``("call", id, op, kwargs)``; ops: ``take``, ``renew``, ``release``,
-  ``target``, ``elbow``, ``hold``, ``estop``, ``reset_estop``, ``stop``;
+  ``target``, ``elbow``, ``rate``, ``hold``, ``estop``, ``reset_estop``, ``stop``;
 * stream -> front: ``("ready", info)`` once, ``("reply", id, outcome, status)`` for each
   call (the status right after it),
   ``("status", dict)`` at ``status_hz``, ``("fatal", message)`` if it cannot run.
@@ -28,6 +28,7 @@ class StreamSettings:
     rate_hz: float = 100.0
     lease_ttl_s: float = 5.0
     controller_timeout_s: float = 1.0
+    rate_timeout_s: float = 0.1  # dead-man of rate commands (command/twist, joint_rates)
     name: str = "dashboard"
     status_hz: float = 50.0
     cpu: int | None = None  # pin the stream to this CPU; None: don't pin
