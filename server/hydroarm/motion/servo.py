@@ -70,6 +70,9 @@ AHEAD = (0.4, 0.8, 1.2)
 #: the command turns. The maps here (the Jacobian, its inverse) every LOCAL_PERIOD_S.
 PLAN_PERIOD_S = 0.004
 LOCAL_PERIOD_S = 0.002
+#: A rate (m/s, rad/s) and its rate below these when rate control starts are rest.
+REST_RATE = 1e-7
+REST_RATE_D = 1e-5
 #: Look-ahead aimed within this (cosine) of the command's direction still counts.
 SAME_DIRECTION = 0.98
 #: The share of the acceleration limits the path's curvature may use at constant speed (the
@@ -144,6 +147,18 @@ class _Local:
     cond: float  # condition number of the watched Jacobian (nan for joint rates)
     pinv: np.ndarray | None = None  # base-frame J^+ (float elbow: the Newton correction)
     null: np.ndarray | None = None  # unit self-motion direction (float elbow)
+
+
+def _snap(u: np.ndarray, ud: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Entering rates that are rest but for rounding (a finished move leaves ~1e-9) made
+    exactly zero: a rate that is not commanded but carries 1e-9 would have to unwind on a
+    budget of ~1e-9 (its share, ``_rate_limits``), so the profile could not be phase-
+    synchronised and the time-synchronised one would crawl for seconds."""
+    still = (np.abs(u) <= REST_RATE) & (np.abs(ud) <= REST_RATE_D)
+    u, ud = u.copy(), ud.copy()
+    u[still] = 0.0
+    ud[still] = 0.0
+    return u, ud
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
@@ -494,7 +509,7 @@ class ServoMove:
         Ja = self.gen.actuator_jacobian_here
         qd, qdd = np.linalg.solve(Ja, xd), np.linalg.solve(Ja, xdd)
         if key[0] == JOINTS:
-            self._u, self._ud = qd, qdd
+            self._u, self._ud = _snap(qd, qdd)
             return
         self._null_prev = None
 
@@ -516,7 +531,7 @@ class ServoMove:
             for vec in (u, ud):
                 vec[0:3] = R.T @ vec[0:3]
                 vec[3:6] = R.T @ vec[3:6]
-        self._u, self._ud = u, ud
+        self._u, self._ud = _snap(u, ud)
 
     def _maps(self, q: np.ndarray, J: np.ndarray, T: np.ndarray, track: bool = True):
         """(G, cond, J^+, self-motion direction) at q with Jacobian J and pose T, in the

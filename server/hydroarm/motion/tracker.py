@@ -18,6 +18,7 @@ hand-over between modes is continuous in position, velocity and acceleration.
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 
 import numpy as np
 
@@ -269,6 +270,7 @@ class Tracker:
             self.gen.hold()
             sp = self.gen.step()
         else:
+            sp = replace(sp, mode=RATE)  # what the setpoints say: a recorder can tell
             if move.done:
                 self._end_rate(move.reason or "stopped")
                 self.gen.reset(move.q)  # at rest where the path ended (residual ~1e-12)
