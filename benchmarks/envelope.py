@@ -1,4 +1,5 @@
-"""Safety envelope: the per-tick check and the path check, numpy against coal and python-fcl.
+"""Safety envelope: the per-tick check and the path check, compiled (numba) against the numpy
+kernel, coal and python-fcl.
 
 For both arms, two scenes of ten keep-out zones (4 boxes, 3 vertical cylinders, 3 spheres):
 ``site`` (zones around the arm, as a work site has them: the arm passes near some) and
@@ -7,15 +8,17 @@ For both arms, two scenes of ten keep-out zones (4 boxes, 3 vertical cylinders, 
 tick it measures, in one run on the same configurations:
 
 * ``assess``: the per-tick check the stream runs (the speed law: ground, near self pairs,
-  zones by branch and bound, finite-difference closing speeds), numpy; and the same with
-  ``self_pairs=False`` (ground and zones only);
-* ``clearance``: the least signed distance over *every* counted pair and its bodies, with
+  zones by branch and bound, finite-difference closing speeds), on the compiled kernel (what
+  the stream uses) and on the numpy one; and compiled with ``self_pairs=False`` (ground and
+  zones only);
+* ``clearance``: the least signed distance over *every* counted pair and its bodies, compiled,
   numpy, coal and python-fcl (the same capsules and zones; the libraries' own AABB-tree
   managers for environment pairs, pair by pair for self pairs);
-* ``check_path``: a 200-sample planned path (samples and between them), numpy.
+* ``check_path``: a 200-sample planned path (samples and between them), compiled and numpy.
 
 Prints medians and percentiles in microseconds, whether the per-tick target (< 100 us, 10 %
-of a 1 kHz tick) is met, and how far numpy and coal disagree on the clearance.
+of a 1 kHz tick) is met, how far the kernels and coal disagree, and what compiling the numba
+kernels costs at start-up (a fresh cache, then the cache loaded) in child processes.
 
     .venv/bin/python benchmarks/envelope.py [--ticks 2000]
 """
@@ -23,6 +26,10 @@ of a 1 kHz tick) is met, and how far numpy and coal disagree on the clearance.
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -121,15 +128,23 @@ def run(robot: str, scene_kind: str, ticks: int, seed: int) -> dict:
     arm = load_robot(robot)
     env0 = Envelope(arm)
     env = env0.with_scene(make_scene(env0, scene_kind, seed))
+    env_np = env.with_compiled(False)
     traj = trajectory(env, ticks, seed, clear_paths=scene_kind == "site")
     per_tick = [(q, full_speed(qd, arm.max_velocity) if np.any(qd) else qd) for q, qd in traj]
-    t_assess, verdicts = timed(env.assess, per_tick)
-    t_env, _ = timed(lambda q, v: env.assess(q, v, self_pairs=False), per_tick)
     configs = [(q,) for q, _ in traj]
+    row = {"robot": robot, "scene": scene_kind, "ticks": len(traj)}
+    # Interleaved in one run on the same configurations: compiled, then numpy, then again.
+    t_assess, verdicts = timed(env.assess, per_tick)
+    t_np, verdicts_np = timed(env_np.assess, per_tick)
+    t_env, _ = timed(lambda q, v: env.assess(q, v, self_pairs=False), per_tick)
+    row["assess"], row["assess_np"], row["env"] = stats(t_assess), stats(t_np), stats(t_env)
+    row["slowed"] = float(np.mean([v.scale < 1.0 for v in verdicts]))
+    row["scale_gap"] = float(np.max([a.scale - b.scale for a, b in
+                                     zip(verdicts, verdicts_np, strict=True)]))
     t_clear, clear = timed(lambda q: env.clearance(q).distance, configs)
-    row = {"robot": robot, "scene": scene_kind, "ticks": len(traj),
-           "assess": stats(t_assess), "env": stats(t_env), "numpy": stats(t_clear),
-           "slowed": float(np.mean([v.scale < 1.0 for v in verdicts]))}
+    t_clear_np, clear_np = timed(lambda q: env_np.clearance(q).distance, configs)
+    row["clear"], row["clear_np"] = stats(t_clear), stats(t_clear_np)
+    row["np_diff"] = float(np.max(np.abs(np.array(clear) - np.array(clear_np))))
     for name, lib in libraries(env).items():
         t_lib, lib_clear = timed(lib.clearance, configs)
         row[name] = stats(t_lib)
@@ -143,48 +158,93 @@ def run(robot: str, scene_kind: str, ticks: int, seed: int) -> dict:
         idx = np.linspace(0, len(s) - 1, 200).round().astype(int)
         paths.append((s[idx],))
     t_path, _ = timed(env.check_path, paths)
-    row["path"] = stats(t_path)
+    t_path_np, _ = timed(env_np.check_path, paths)
+    row["path"], row["path_np"] = stats(t_path), stats(t_path_np)
     return row
+
+
+WARM_UP = """
+import time
+t0 = time.perf_counter()
+from hydroarm import load_robot
+from hydroarm.envelope import Envelope
+env = Envelope(load_robot("hrm7"))
+t1 = time.perf_counter()
+print(env.warm_up(), t1 - t0)
+"""
+
+
+def start_up_cost() -> tuple[float, float, float]:
+    """(first compile with an empty numba cache, the same with the cache filled, building the
+    envelope), seconds, each in a fresh Python process."""
+    with tempfile.TemporaryDirectory() as cache:
+        envir = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        runs = []
+        for _ in range(2):
+            out = subprocess.run([sys.executable, "-c", WARM_UP], env=envir, check=True,
+                                 capture_output=True, text=True).stdout.split()
+            runs.append((float(out[0]), float(out[1])))
+    return runs[0][0], runs[1][0], runs[1][1]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--no-start-up", action="store_true",
+                        help="skip measuring the numba compile time (two child processes)")
     args = parser.parse_args()
     info = machine(("hydroarm", "eclipse-zenoh", "fastapi", "uvicorn", "httpx", "coal",
-                    "python-fcl"))
+                    "python-fcl", "numba"))
     print_machine("safety envelope: per-tick check and path check", info)
-    print(f"coal {info.get('coal')}, python-fcl {info.get('python-fcl')}")
+    print(f"numba {info.get('numba')}, coal {info.get('coal')}, python-fcl "
+          f"{info.get('python-fcl')}")
     rows = [run(robot, scene, args.ticks, args.seed) for robot in ("hrm7", "hydm6")
             for scene in ("site", "clutter")]
     print()
-    print("per tick, us (p50 / p90 / p99)        assess (all pairs)    assess (ground, zones)"
-          "  clearance: numpy       coal                   python-fcl")
+    print("per tick, us (p50 / p90 / p99)")
+    cols = (("assess", "assess, compiled"), ("env", "compiled, env only"),
+            ("assess_np", "assess, numpy"), ("clear", "clearance, compiled"),
+            ("clear_np", "clearance, numpy"), ("coal", "clearance, coal"),
+            ("fcl", "clearance, python-fcl"))
+    print(f"{'':38s}" + "".join(f"{title:22s}" for _, title in cols))
     for r in rows:
         cells = [f"{fmt(r[k]['p50'], '.0f')} / {fmt(r[k]['p90'], '.0f')} / "
-                 f"{fmt(r[k]['p99'], '.0f')}" if k in r else "-"
-                 for k in ("assess", "env", "numpy", "coal", "fcl")]
+                 f"{fmt(r[k]['p99'], '.0f')}" if k in r else "-" for k, _ in cols]
         print(f"{r['robot']:6s} {r['scene']:8s} ({r['ticks']} ticks, slowed "
-              f"{100 * r['slowed']:3.0f} %)  " + "   ".join(f"{c:20s}" for c in cells))
+              f"{100 * r['slowed']:3.0f} %)  " + "".join(f"{c:22s}" for c in cells))
     print()
     for r in rows:
-        print(f"{r['robot']:6s} {r['scene']:8s} check_path(200 samples): p50 "
-              f"{fmt(r['path']['p50'], '.0f')} us, p99 {fmt(r['path']['p99'], '.0f')} us;  "
-              f"|numpy - coal| clearance max {fmt(r.get('coal_diff'), '.4f')} m, "
-              f"|numpy - fcl| max {fmt(r.get('fcl_diff'), '.4f')} m")
+        print(f"{r['robot']:6s} {r['scene']:8s} check_path(200 samples) p50 / p99: compiled "
+              f"{fmt(r['path']['p50'], '.0f')} / {fmt(r['path']['p99'], '.0f')} us, numpy "
+              f"{fmt(r['path_np']['p50'], '.0f')} / {fmt(r['path_np']['p99'], '.0f')} us;  "
+              f"clearance |compiled - numpy| max {fmt(r['np_diff'], '.1e')} m, |- coal| "
+              f"{fmt(r.get('coal_diff'), '.4f')} m, |- fcl| {fmt(r.get('fcl_diff'), '.4f')} m; "
+              f"scale compiled - numpy max {r['scale_gap']:+.3f}")
+    print("(numpy's per-tick branch and bound gives up exactness after two rounds with a "
+          "lower bound: its scale can be lower, never higher, than the compiled one's)")
     print()
     for r in rows:
-        for key, what in (("assess", "all pairs"), ("env", "ground and zones")):
+        for key, what in (("assess", "compiled, all pairs"), ("env", "compiled, ground and "
+                                                                   "zones"),
+                          ("assess_np", "numpy, all pairs")):
             p50, p99 = r[key]["p50"], r[key]["p99"]
             verdict = ("MET" if p99 < TARGET_US else
                        "median only" if p50 < TARGET_US else "NOT met")
             print(f"target < {TARGET_US:.0f} us per tick, {r['robot']} {r['scene']}, {what}: "
                   f"{verdict} (p50 {p50:.0f} us, p99 {p99:.0f} us)")
-    ratios = [r["coal"]["p50"] / r["numpy"]["p50"] for r in rows if "coal" in r]
+    speedup = [r["assess_np"]["p50"] / r["assess"]["p50"] for r in rows]
+    print(f"per-tick check, numpy / compiled median time: {min(speedup):.1f}x .. "
+          f"{max(speedup):.1f}x")
+    ratios = [r["coal"]["p50"] / r["clear"]["p50"] for r in rows if "coal" in r]
     if ratios:
-        print(f"clearance query, coal / numpy median time: {min(ratios):.2f}x .. "
-              f"{max(ratios):.2f}x")
+        print(f"clearance query, coal / compiled median time: {min(ratios):.1f}x .. "
+              f"{max(ratios):.1f}x")
+    if not args.no_start_up:
+        cold, warm, build = start_up_cost()
+        print(f"start-up (fresh process, hrm7): Envelope(arm) + imports {build:.2f} s; "
+              f"compiling the kernels {cold:.1f} s with an empty numba cache, "
+              f"{warm:.2f} s from the cache")
     print(f"load average at end (1/5/15 min): {loadavg()}")
 
 

@@ -510,3 +510,65 @@ def test_environment_only_assessment_leaves_out_the_arms_own_pairs(env, arm):
         assert env_only.body_b == "ground" or env_only.body_b.startswith("zone ")
         if full.body_b == "ground" or full.body_b.startswith("zone "):
             assert env_only.scale == pytest.approx(full.scale, abs=1e-12)
+
+
+# -- the compiled kernels against the numpy ones ----------------------------------------------
+def test_compiled_per_tick_check_equals_the_law_on_every_pair(env, arm):
+    """The compiled ``assess`` computes every zone pair that may bind exactly: its scale is the
+    law evaluated on every pair the per-tick check keeps (brute force, numpy), never above the
+    numpy kernel's, and it names the same kind of pair."""
+    from hydroarm.envelope import closing_scale
+    from hydroarm.envelope.kernel import FD_STEP
+
+    assert env.compiled
+    scene, qs = _zones_near(env, arm, np.random.default_rng(61), n=10)
+    e = env.with_scene(scene)
+    e_np = e.with_compiled(False)
+    C, S = e.n_capsules, len(e._self_i)
+    keep = np.ones(len(e.pair_names), dtype=bool)
+    keep[C:C + S] = False
+    keep[C + e._tick_self] = True
+    keep[C + S:] = (e._zone_tick_big == 0).reshape(-1)
+    m, tau = e.pair_margins(), e.time_constant
+    rng = np.random.default_rng(62)
+    slowed = 0
+    for q in qs[:40]:
+        v = full_speed(rng.normal(size=arm.dof), arm.max_velocity)
+        h = FD_STEP / np.max(np.abs(v))
+        D = e_np.distances(np.stack([q, q + h * v]), influence=np.inf)
+        law = closing_scale(D[0], (D[1] - D[0]) / h, m, tau)
+        brute = law[keep].min()
+        a, b = e.assess(q, v), e_np.assess(q, v)
+        assert a.scale == pytest.approx(brute, abs=1e-9)
+        assert a.scale >= b.scale - 1e-9
+        assert a.violated == bool(np.any((D[0] - m)[keep] < 0))
+        if a.scale < 1.0:  # a body may have several capsules: one of its pairs binds
+            rows = [k for k, p in enumerate(e.pair_names) if p == (a.body_a, a.body_b)]
+            assert np.min(np.abs(law[rows] - a.scale)) < 1e-9
+        slowed += brute < 1.0
+    assert slowed >= 5
+
+
+def test_compiled_distances_and_paths_equal_numpy(env, arm):
+    scene, qs = _zones_near(env, arm, np.random.default_rng(71), n=10)
+    e = env.with_scene(scene)
+    e_np = e.with_compiled(False)
+    D, D_np = e.distances(qs, influence=np.inf), e_np.distances(qs, influence=np.inf)
+    counted = D_np < 0.5 * BIG
+    assert np.array_equal(counted, D < 0.5 * BIG)
+    assert np.abs(D - D_np)[counted].max() < 1e-12
+    for q in qs[:20]:
+        a, b = e.clearance(q), e_np.clearance(q)
+        assert a.distance == pytest.approx(b.distance, abs=1e-12) and a.pair == b.pair
+        assert e.violates(q) == e_np.violates(q)
+    same = 0
+    for i in range(20):
+        path = sample_segment(arm, qs[i], qs[i + 1], 0.02)
+        a, b = e.check_path(path), e_np.check_path(path)
+        assert (a is None) == (b is None)
+        if a is not None:
+            assert a.index == b.index and a.already_violated == b.already_violated
+            same += (a.body_a, a.body_b) == (b.body_a, b.body_b)  # ties may name another
+        else:
+            same += 1
+    assert same >= 18

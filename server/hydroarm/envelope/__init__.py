@@ -7,6 +7,8 @@ Pure numpy, no I/O but reading TOML files, no threads. What is where:
 * ``schema``: the pydantic models of the REST body (``SceneBody``) for ``GET/PUT /api/scene``;
 * ``kernel``: ``Envelope(arm, scene)``: ``clearance``, ``distances``, ``assess`` /
   ``speed_scale`` (the per-tick check), ``violates``, ``check_path``, ``is_allowed_motion``;
+  in numpy (``compiled=False``: the reference) or, by default, on the numba kernels of
+  ``compiled`` (the same geometry in loops: ~20x faster per tick);
 * ``speed``: the speed law, ``full_speed``, ``sample_segment``;
 * ``geometry``: the distance kernels (segment vs segment, box, sphere, vertical cylinder);
 * ``fit``: capsules fitted to the meshes and the ``[collision]`` model-file tables

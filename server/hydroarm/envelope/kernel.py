@@ -33,6 +33,11 @@ below (``_zone_bounds_tick``) and computes pairs exactly by branch and bound.
 
 Layout: points and vectors are components first, ``(3, n, batch)``; at one control tick the
 cost is the number of numpy calls more than the number of bodies, so the code keeps calls few.
+
+Compiled: by default (``compiled=True``) the queries run on the numba ports of this code in
+``hydroarm.envelope.compiled`` (same formulas, same pairs; the per-tick check there computes
+every zone pair that may bind exactly instead of giving up after ``MAX_ROUNDS``). The numpy
+code stays the reference: ``with_compiled(False)``, ``assess_numpy``.
 """
 
 from __future__ import annotations
@@ -171,14 +176,19 @@ class _Chain:
 
 
 _EYE = np.eye(4)
+_BOX_NUM = np.ascontiguousarray(geo._BOX_NUM)
+_BOX_DEN = np.ascontiguousarray(geo._BOX_DEN)
 
 
 class Envelope:
     """An arm's collision geometry against a scene; pure, vectorised queries."""
 
     def __init__(self, arm: Robot, scene: Scene | None = None,
-                 spec: CollisionSpec | None = None):
+                 spec: CollisionSpec | None = None, compiled: bool = True):
         self.arm = arm
+        #: Queries run on the numba kernels of ``compiled`` (else on the numpy code here, the
+        #: reference they are tested and benchmarked against).
+        self.compiled = bool(compiled)
         if spec is None:
             spec = arm.model.collision
         if spec is None:
@@ -294,6 +304,17 @@ class Envelope:
         self._tick_pairs = np.concatenate([np.arange(C), C + self._tick_self])
         exempt = set(spec.ground_exempt) | {names[0]}
         self._ground_exempt = np.array([names[b] in exempt for b in body])
+        # The compiled kernels' tables: points rows-first, pairs as index arrays.
+        ch = self._chain
+        self._k_bodies = (
+            np.ascontiguousarray(ch.P[:, :3]), np.ascontiguousarray(ch.Q[:, :3]),
+            np.ascontiguousarray(ch.R[:, :3]), np.ascontiguousarray(ch.offset),
+            np.ascontiguousarray(self._points_h.T), self._frame_of.astype(np.int64),
+            int(n_rigid), self._s0, self._s1, self.radius, self.half_length)
+        self._k_self = (si.astype(np.int64), sj.astype(np.int64), self._self_r,
+                        self._self_reach)
+        self._k_tick = (ti.astype(np.int64), tj.astype(np.int64), self._tick_r,
+                        (C + self._tick_self).astype(np.int64))
 
     def _set_scene(self, scene: Scene) -> None:
         self.scene = scene
@@ -363,12 +384,37 @@ class Envelope:
         self._pair_is_env = np.concatenate([np.ones(C, bool), np.zeros(len(self._self_i), bool),
                                             np.tile(~is_base_part, C)])
         self._margins_cache: dict = {}
+        self._k_zones = (np.ascontiguousarray(zp), len(boxes))
+        self._k_zone_counts = np.ascontiguousarray(counts_zone)
+        self._k_zone_tick = np.ascontiguousarray(self._zone_tick_big == 0)
+        self._k_zone_is_part = np.ascontiguousarray(is_part)
 
     def with_scene(self, scene: Scene) -> Envelope:
         """The same arm against another scene (bodies shared, zones recompiled): cheap."""
         other = object.__new__(Envelope)
         other.__dict__.update(self.__dict__)
         other._set_scene(scene)
+        return other
+
+    def warm_up(self) -> float:
+        """Run every compiled query once (numba compiles on first use, or loads its cache:
+        seconds the first time on a machine, ~0.1 s after); returns the seconds it took. The
+        stream calls it before its first tick."""
+        import time
+
+        t0 = time.perf_counter()
+        if self.compiled:
+            q = self.arm.home
+            self.assess(q, np.full(self.arm.dof, 0.1))
+            self.clearance(q)
+            self.check_path(np.stack([q, q]))
+        return time.perf_counter() - t0
+
+    def with_compiled(self, compiled: bool) -> Envelope:
+        """The same envelope on the compiled kernels (True) or on numpy (False)."""
+        other = object.__new__(Envelope)
+        other.__dict__.update(self.__dict__)
+        other.compiled = bool(compiled)
         return other
 
     def with_payload(self, radius: float, start=(0.0, 0.0, 0.0), end=(0.0, 0.0, 0.0)
@@ -382,7 +428,7 @@ class Envelope:
         if pts.shape != (2, 3) or not np.all(np.isfinite(pts)):
             raise ValueError("payload start and end must be finite [x, y, z]")
         pay = replace(self.spec.payload, start=tuple(pts[0]), end=tuple(pts[1]), radius=radius)
-        return Envelope(self.arm, self.scene, replace(self.spec, payload=pay))
+        return Envelope(self.arm, self.scene, replace(self.spec, payload=pay), self.compiled)
 
     # -- geometry per configuration ---------------------------------------------------------------
     def capsules(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -623,11 +669,29 @@ class Envelope:
         pairs hold a lower bound above that. ``influence=np.inf`` computes every pair.
         """
         Q = np.atleast_2d(np.asarray(qs, dtype=float))
+        if self.compiled:
+            return self._compiled_distances(Q, influence)[0].T
         return self._distances(self._capsules(Q), influence).T
+
+    def _compiled_distances(self, Q: np.ndarray, threshold) -> tuple[np.ndarray, np.ndarray]:
+        """``_distances`` on the compiled kernel: (P, N) distances, endpoints (N, 2C, 3)."""
+        from . import compiled as ck
+
+        Q = np.ascontiguousarray(Q, dtype=float)
+        N, C = len(Q), self.n_capsules
+        out = np.empty((len(self.pair_names), N))
+        AEs = np.empty((N, 2 * C, 3))
+        mode = 0 if threshold is None else 1
+        ck.pair_distances(Q, *self._k_bodies, self._ground_offset, *self._k_self,
+                          *self._k_zones, self._k_zone_counts, _BOX_NUM, _BOX_DEN,
+                          0.0 if threshold is None else float(threshold), mode, out, AEs)
+        return out, AEs
 
     def clearance(self, q: np.ndarray) -> Clearance:
         """The least signed distance over all pairs at configuration q (dof,), and its bodies."""
-        d = self._distances(self._capsules(np.asarray(q, dtype=float).reshape(1, -1)), None)
+        Q = np.asarray(q, dtype=float).reshape(1, -1)
+        d = (self._compiled_distances(Q, None)[0] if self.compiled
+             else self._distances(self._capsules(Q), None))
         d = d[:, 0]
         if d.size == 0 or d.min() >= 0.5 * BIG:
             return Clearance(math.inf, "-", "-", -1)
@@ -636,7 +700,9 @@ class Envelope:
 
     def clearances(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The least signed distance and its pair index for configurations (N, dof)."""
-        d = self._distances(self._capsules(np.atleast_2d(np.asarray(qs, dtype=float))), None)
+        Q = np.atleast_2d(np.asarray(qs, dtype=float))
+        d = (self._compiled_distances(Q, None)[0] if self.compiled
+             else self._distances(self._capsules(Q), None))
         k = d.argmin(axis=0)
         return d[k, np.arange(len(k))], k
 
@@ -656,6 +722,38 @@ class Envelope:
                self_margin: float = DEFAULT_SELF_MARGIN,
                time_constant: float | None = None, self_pairs: bool = True) -> Assessment:
         """The per-tick check: how fast may the arm move at q along the velocity qdot?
+
+        The law is in ``hydroarm.envelope.speed``; d(distance)/dt is a finite difference along
+        qdot (the generator's unscaled velocity: the scale multiplies it). Ground and the
+        arm's own pairs (those ``near_pairs`` keeps) are computed exactly; zone pairs by
+        branch and bound on provable bounds, every pair that may bind exactly (compiled: see
+        ``hydroarm.envelope.compiled``; numpy: ``assess_numpy``). ``self_pairs=False`` leaves
+        out the arm's own pairs (capsule pairs and the base's parts).
+        """
+        if not self.compiled:
+            return self.assess_numpy(q, qdot, margin, self_margin, time_constant, self_pairs)
+        from . import compiled as ck
+
+        tau = self.time_constant if time_constant is None else float(time_constant)
+        q = np.ascontiguousarray(q, dtype=float)
+        qdot = np.ascontiguousarray(qdot, dtype=float)
+        m = self.pair_margins(margin, self_margin)
+        out = np.empty(9)
+        ck.assess(q, qdot, FD_STEP, tau, *self._k_bodies, self._ground_offset, *self._k_tick,
+                  *self._k_zones, self._k_zone_tick, self._k_zone_is_part, m,
+                  bool(self_pairs), _BOX_NUM, _BOX_DEN, out)
+        if out[0] >= 1.0:  # nothing binds: report the pair nearest its margin
+            scale, pair, dist, rate = 1.0, int(out[4]), out[5], out[6]
+        else:
+            scale, pair, dist, rate = out[0], int(out[1]), out[2], out[3]
+        return Assessment(float(scale), float(dist), *self.pair_names[pair], -float(rate),
+                          float(m[pair]), bool(out[7]))
+
+    def assess_numpy(self, q: np.ndarray, qdot: np.ndarray, margin: float = DEFAULT_MARGIN,
+                     self_margin: float = DEFAULT_SELF_MARGIN,
+                     time_constant: float | None = None, self_pairs: bool = True
+                     ) -> Assessment:
+        """``assess`` in numpy (the reference of the compiled kernel; benchmarks compare).
 
         ``qdot`` (rad/s) is the velocity the arm would move with if nothing were near (the
         generator's unscaled velocity: the scale multiplies it). The law is in
@@ -772,8 +870,10 @@ class Envelope:
                  self_margin: float = DEFAULT_SELF_MARGIN) -> bool:
         """True if some pair at q is inside its margin."""
         m = self.pair_margins(margin, self_margin)
-        d = self._distances(self._capsules(np.asarray(q, float).reshape(1, -1)),
-                            max(margin, self_margin))[:, 0]
+        Q = np.asarray(q, float).reshape(1, -1)
+        thr = max(margin, self_margin)
+        d = (self._compiled_distances(Q, thr)[0] if self.compiled
+             else self._distances(self._capsules(Q), thr))[:, 0]
         return bool(np.any(d < m))
 
     def check_path(self, qs: np.ndarray, margin: float = DEFAULT_MARGIN,
@@ -794,6 +894,18 @@ class Envelope:
         if len(Q) == 0:
             return None
         m = self.pair_margins(margin, self_margin)
+        if self.compiled:
+            from . import compiled as ck
+
+            d, AEs = self._compiled_distances(Q, max(margin, self_margin) + tolerance)
+            res = np.zeros(5)
+            ck.check_path(d, AEs, m, self._pair_is_env, self._k_self[0], self._k_self[1],
+                          self._zones.shape[1], float(tolerance), bool(swept), res)
+            if not res[0]:
+                return None
+            k = int(res[2])
+            return Collision(int(res[1]), *self.pair_names[k], float(res[3]), float(m[k]),
+                             bool(res[4]))
         AE = self._capsules(Q)
         d = self._distances(AE, max(margin, self_margin) + tolerance)  # (P, N)
         start = d[:, 0]
