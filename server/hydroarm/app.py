@@ -46,6 +46,16 @@ def add_commands(sub) -> None:
                         "none, or a number")
     p.add_argument("--stream-scheduling", default="auto", choices=("auto", "fifo", "nice", "none"),
                    help="stream priority: auto = SCHED_FIFO if permitted, else nice -10")
+    p.add_argument("--scene", metavar="FILE.toml", default=None,
+                   help="ground height and keep-out zones (boxes, spheres, vertical cylinders) "
+                        "every target and tick is checked against (default: the floor only; "
+                        "change it later with PUT /api/scene)")
+    p.add_argument("--envelope-margin", type=float, default=0.05, metavar="M",
+                   help="clearance kept between the arm and the ground or a zone, m "
+                        "(default 0.05): the speed falls to 0 at it, targets inside it are "
+                        "refused")
+    p.add_argument("--no-envelope", action="store_true",
+                   help="no collision checking at all (a bare test bench only)")
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("sim", help="the simulated hydraulic controller alone")
@@ -119,12 +129,21 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from .api import create_app
     from .api.auth import AccessPolicy, new_token
     from .dashboard import Dashboard
+    from .envelope import Scene, SceneError
     from .sim import SimProcess
     from .stream.client import StreamError
     from .stream.protocol import stream_zenoh_config
 
     _logging(args.log_level)
     arm = load_robot(args.robot)
+    try:
+        scene = Scene.from_toml(args.scene) if args.scene else Scene()
+    except SceneError as exc:
+        log.error("--scene %s: %s", args.scene, exc)
+        return 2
+    if not args.envelope_margin >= 0:
+        log.error("--envelope-margin must be >= 0 m, got %s", args.envelope_margin)
+        return 2
     listen = args.zenoh_listen or ([] if args.zenoh_config else [DEFAULT_ZENOH])
     cfg = bus.session_config(listen=listen, connect=args.zenoh_connect,
                              config_file=args.zenoh_config)
@@ -132,7 +151,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     dashboard = Dashboard(arm, cfg, rate_hz=args.rate, lease_ttl_s=args.lease_ttl,
                           controller_timeout_s=args.controller_timeout,
                           stream_cpu=_stream_cpu(args.stream_cpu),
-                          scheduling=args.stream_scheduling, log_level=args.log_level)
+                          scheduling=args.stream_scheduling, log_level=args.log_level,
+                          scene=scene, envelope_margin=args.envelope_margin,
+                          envelope=not args.no_envelope)
     try:
         dashboard.start()
     except (RuntimeError, StreamError) as exc:

@@ -25,6 +25,8 @@ import zenoh
 
 from . import bus
 from .command import Code, Event, EventLog, Outcome, digest
+from .envelope import DEFAULT_MARGIN, Envelope, Scene
+from .motion import self_motion_samples
 from .robot import Robot
 from .stream.client import StreamClient
 from .stream.protocol import StreamSettings, stream_zenoh_config
@@ -50,7 +52,9 @@ class Dashboard:
     def __init__(self, arm: Robot, config: zenoh.Config, *, rate_hz: float = 100.0,
                  lease_ttl_s: float = 5.0, controller_timeout_s: float = 1.0,
                  name: str | None = None, stream_cpu: int | str | None = "auto",
-                 scheduling: str = "auto", log_level: str | None = None):
+                 scheduling: str = "auto", log_level: str | None = None,
+                 scene: Scene | None = None, envelope_margin: float = DEFAULT_MARGIN,
+                 envelope: bool = True):
         self.arm = arm
         self.rate_hz = float(rate_hz)
         self.lease_ttl_s = float(lease_ttl_s)
@@ -61,7 +65,15 @@ class Dashboard:
             robot=str(arm.model.path), rate_hz=self.rate_hz, lease_ttl_s=self.lease_ttl_s,
             controller_timeout_s=controller_timeout_s, name=self.name, cpu=cpu,
             scheduling=scheduling,
-            log_level=log_level or logging.getLevelName(logging.getLogger().level))
+            log_level=log_level or logging.getLevelName(logging.getLogger().level),
+            envelope=envelope, scene=(scene or Scene()).to_dict(),
+            envelope_margin=float(envelope_margin))
+        #: The front's copy of the envelope (the console colours links by clearance with it),
+        #: kept on the stream's scene; built in ``start``.
+        self.envelope: Envelope | None = None
+        self._scene_version = -1
+        self._initial_scene = scene or Scene()
+        self.envelope_margin = float(envelope_margin)
         self.events = EventLog()
         self.stream: StreamClient | None = None
         self.session: zenoh.Session | None = None
@@ -72,6 +84,12 @@ class Dashboard:
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> Dashboard:
+        if self._settings["envelope"]:
+            # Built here first: this compiles the envelope's kernels (or loads numba's cache)
+            # at normal priority, and the stream process then finds them cached.
+            self.envelope = Envelope(self.arm, self._initial_scene)
+            log.info("envelope kernels ready in %.2f s", self.envelope.warm_up())
+            self._scene_version = 0
         s = self.session = bus.open_session(self._config)
         robot = self.arm.id
         self._pub_estop = bus.publisher(s, bus.key(robot, "estop"))
@@ -307,8 +325,51 @@ class Dashboard:
         end = self.arm.solve_near(T, q_ref, z4)
         if not end.ok:
             return self.refuse(kind, source, Code.ELBOW_UNREACHABLE, end.reason)
+        path = None
+        if self.envelope is not None:  # the stream checks the self-motion's samples too
+            try:
+                path = self_motion_samples(self.arm, T, q_ref, z4)[1:-1]
+            except ValueError as exc:
+                return self.refuse(kind, source, Code.ELBOW_UNREACHABLE, str(exc))
         return self._sent(self._call("elbow", pose=T, elbow=z4, joints=end.joints, lease=lease,
-                                     source=source))
+                                     source=source, path=path))
+
+    # -- the scene (ground and keep-out zones) ----------------------------------------------
+    def scene(self) -> dict | None:
+        """The stream's current scene (REST shape), None if it runs without an envelope."""
+        if self.envelope is None:
+            return None
+        self._sync_scene()
+        return self.envelope.scene.to_dict()
+
+    def scene_version(self) -> int:
+        st = self.status
+        clearance = (st or {}).get("clearance")
+        return clearance["scene_version"] if clearance else self._scene_version
+
+    def _sync_scene(self) -> None:
+        """Follow the stream's scene if it changed since we last looked."""
+        if self.scene_version() == self._scene_version:
+            return
+        out = self._call("get_scene")
+        if out.accepted and out.data is not None and out.version is not None:
+            self._set_front_scene(out.data, out.version)
+
+    def _set_front_scene(self, data: dict, version: int) -> None:
+        with self._lock:
+            if version > self._scene_version and self.envelope is not None:
+                self.envelope = self.envelope.with_scene(Scene.from_dict(data))
+                self._scene_version = version
+
+    def set_scene(self, scene: Scene | dict, lease: str | None, source: str) -> Outcome:
+        """Replace the ground and keep-out zones (needs the lease); the stream swaps it in at
+        once. A scene the arm already violates is accepted: then only motions that increase
+        the clearance are allowed."""
+        data = scene.to_dict() if isinstance(scene, Scene) else scene
+        out = self._call("scene", scene=data, lease=lease, source=source)
+        if out.accepted and out.data is not None and out.version is not None:
+            self._set_front_scene(out.data, out.version)
+        return out
 
     def reset_estop(self, lease: str | None, source: str) -> Outcome:
         return self._call("reset_estop", lease=lease, source=source)

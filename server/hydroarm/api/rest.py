@@ -23,6 +23,7 @@ from fastapi.responses import JSONResponse, RedirectResponse, StreamingResponse
 
 from ..command import Code, Outcome
 from ..dashboard import Dashboard
+from ..envelope.schema import SceneBody
 from ..kinematics.rotations import PoseError
 from .auth import AccessGuard, AccessPolicy
 from .models import (
@@ -271,6 +272,29 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
             return answer(out)
         snap = dashboard.wait_status(1.0) or {}
         return {"accepted": True, "released": True, "estop": snap.get("estop"), "reason": None}
+
+    # -- the scene: ground and keep-out zones ------------------------------------------------
+    @app.get("/api/scene", response_model=SceneBody)
+    def get_scene():
+        """The ground height and keep-out zones every target and every tick is checked
+        against (base frame, metres)."""
+        scene = dashboard.scene()
+        if scene is None:
+            return JSONResponse(status_code=404, content={
+                "detail": "this dashboard runs without a safety envelope"})
+        return scene
+
+    @app.put("/api/scene", responses=REFUSED)
+    def put_scene(request: Request, body: SceneBody,
+                  lease: str | None = Header(None, alias=LEASE_HEADER)):
+        """Replace the scene (needs the lease). Bad geometry answers 422 naming the field. A
+        scene the arm already violates is accepted; then only motions that increase the
+        clearance are allowed (the operator can back out)."""
+        out = dashboard.set_scene(body.to_scene(), lease, source_of(request))
+        if not out.accepted:
+            return answer(out)
+        return {"accepted": True, "code": out.code.value, "reason": None,
+                "message": out.message, "version": out.version, "scene": out.data}
 
     if console is not None:
         console.mount(app)

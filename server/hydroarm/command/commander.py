@@ -22,6 +22,7 @@ from ..robot import Robot
 from .events import Event
 from .lease import Lease, digest
 from .reasons import Code
+from .safety import PathCheck, PreparedScene, Safety
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ class Outcome:
     joints: tuple[float, ...] | None = None  # the joints now aimed at
     elbow: float | None = None
     version: int | None = None  # the tracker's command count after this one
+    data: dict | None = None  # what a reading command answers (the scene)
 
     @property
     def accepted(self) -> bool:
@@ -86,8 +88,12 @@ class Commander:
     """Lease, e-stop latch, controller state, and the commands that move the arm."""
 
     def __init__(self, arm: Robot, tracker: Tracker, *, lease_ttl_s: float = 5.0,
-                 controller_timeout_s: float = 1.0, name: str = "dashboard"):
+                 controller_timeout_s: float = 1.0, name: str = "dashboard",
+                 safety: Safety | None = None):
         self.arm = arm
+        #: The safety envelope (ground, keep-out zones, the arm's own bodies): every moving
+        #: command is checked along its motion, and it guards the tracker's speed every tick.
+        self.safety = safety
         self.tracker = tracker
         self.lease = Lease(lease_ttl_s)
         self.estop_latch = EstopLatch()
@@ -191,8 +197,9 @@ class Commander:
 
     # -- moving commands --------------------------------------------------------------------
     def target_joints(self, q, lease: str | None, source: str, now: float,
-                      kind: str = "target") -> Outcome:
-        """Move to joints q (rad), inside every joint and stroke limit."""
+                      kind: str = "target", check: PathCheck | None = None) -> Outcome:
+        """Move to joints q (rad), inside every joint and stroke limit, clear of collisions
+        along the way (``check``: the motion check already run outside the lock, if any)."""
         refusal = self._may_move(lease, now)
         if refusal is None:
             q = np.asarray(q, dtype=float)
@@ -201,6 +208,8 @@ class Commander:
                                           f"joints must be {self.arm.dof} finite numbers (rad)")
             elif not self.arm.within_limits(q):
                 refusal = Outcome.refused(Code.OUTSIDE_LIMITS)
+            else:
+                refusal = self._envelope_refusal(q, check)
         if refusal is not None:
             return self._record(kind, source, refusal)
         aimed = self.tracker.track(q)
@@ -209,8 +218,9 @@ class Commander:
             elbow=self._elbow_of(aimed), version=self.tracker.version))
 
     def elbow(self, T, z4: float, q_end, lease: str | None, source: str,
-              now: float) -> Outcome:
-        """Elbow to z4 with the tool held at T (q_end: the IK solution there, from the front)."""
+              now: float, path=None, check: PathCheck | None = None) -> Outcome:
+        """Elbow to z4 with the tool held at T (q_end: the IK solution there, ``path``: samples
+        of the self-motion toward it, both from the front); checked like a target."""
         refusal = self._may_move(lease, now)
         if refusal is None and not self.arm.redundant:
             refusal = Outcome.refused(Code.NOT_REDUNDANT)
@@ -219,8 +229,11 @@ class Commander:
             if not (math.isfinite(z4) and q_end.shape == (self.arm.dof,)
                     and np.all(np.isfinite(q_end)) and self.arm.within_limits(q_end)):
                 refusal = Outcome.refused(Code.BAD_INPUT, "elbow end outside the limits")
-            elif not self.tracker.elbow(np.asarray(T, dtype=float), float(z4), q_end):
-                refusal = Outcome.refused(Code.BUSY)
+            else:
+                refusal = self._envelope_refusal(q_end, check, path)
+                if refusal is None and not self.tracker.elbow(np.asarray(T, dtype=float),
+                                                              float(z4), q_end):
+                    refusal = Outcome.refused(Code.BUSY)
         if refusal is not None:
             return self._record("elbow", source, refusal, elbow=z4)
         return self._record("elbow", source, Outcome(
@@ -318,6 +331,65 @@ class Commander:
         if link.online and now - link.feedback_t > link.timeout_s:
             self._set_online(False, f"no state for {link.timeout_s:g} s")
         return self.tracker.step()
+
+    # -- the safety envelope ------------------------------------------------------------------
+    def motion_check(self, q_to, path=None) -> PathCheck | None:
+        """The snapshot of a motion check (cheap, under the lock) for the caller to ``run()``
+        outside it, then hand to ``target_joints`` / ``elbow``; None without an envelope or
+        for input those refuse anyway."""
+        if self.safety is None:
+            return None
+        q_to = np.asarray(q_to, dtype=float)
+        if q_to.shape != (self.arm.dof,) or not np.all(np.isfinite(q_to)):
+            return None
+        return self.safety.check(q_to, path)
+
+    def _envelope_refusal(self, q_to: np.ndarray, check: PathCheck | None,
+                          path=None) -> Outcome | None:
+        if self.safety is None:
+            return None
+        verdict = self.safety.refusal(q_to, check, path)
+        return None if verdict is None else Outcome.refused(*verdict)
+
+    def prepare_scene(self, data) -> PreparedScene | None:
+        """Validate and compile a scene (pure, outside the lock) for ``set_scene``."""
+        return None if self.safety is None else self.safety.prepare_scene(data)
+
+    def set_scene(self, data, lease: str | None, source: str, now: float) -> Outcome:
+        """Replace the ground and keep-out zones (needs the lease, like any command): ``data``
+        a dict of the REST shape, a Scene, or what ``prepare_scene`` made of one. Swapped at
+        once: every later tick and command sees the new scene."""
+        self._expire(now)
+        refusal = Outcome.refused(Code.STANDBY) if self.standby else None
+        if refusal is None:
+            code = self.lease.check(lease, now)
+            if code is not Code.OK:
+                refusal = self._lease_refusal(code)
+        if refusal is None and self.safety is None:
+            refusal = Outcome.refused(Code.BAD_INPUT, "this stream runs without an envelope")
+        prepared = None
+        if refusal is None:
+            prepared = data if isinstance(data, PreparedScene) else self.prepare_scene(data)
+            if prepared.error:
+                refusal = Outcome.refused(Code.BAD_INPUT, prepared.error)
+        if refusal is not None:
+            return self._record("scene", source, refusal)
+        text = self.safety.set_scene(prepared)
+        scene = prepared.scene
+        return self._record("scene", source, Outcome(
+            Code.OK, text, self.lease.holder, data=scene.to_dict(),
+            version=self.safety.version), zones=[z.name for z in scene.zones],
+            ground_z=scene.ground_z, scene_version=self.safety.version)
+
+    def scene(self) -> Outcome:
+        """The current scene (``data``) and its version; reading needs no lease."""
+        if self.safety is None:
+            return Outcome(Code.OK, "no envelope", data=None)
+        return Outcome(Code.OK, data=self.safety.scene.to_dict(), version=self.safety.version)
+
+    def envelope_status(self) -> dict | None:
+        """Clearance at the commanded joints and the guard's verdict, for the status."""
+        return None if self.safety is None else self.safety.status(self.tracker.joints)
 
     # -- reading ----------------------------------------------------------------------------
     def _elbow_of(self, q: np.ndarray) -> float | None:

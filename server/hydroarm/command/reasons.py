@@ -31,6 +31,10 @@ class Code(StrEnum):
     NOT_REDUNDANT = "not_redundant"
     BAD_INPUT = "bad_input"
     NOT_ESTOPPED = "not_estopped"
+    # the safety envelope (ground, keep-out zones, the arm's own bodies)
+    COLLISION = "collision"
+    PATH_COLLISION = "path_collision"
+    DEEPENS_VIOLATION = "deepens_violation"
     # access (REST and the console's websocket)
     UNAUTHORIZED = "unauthorized"
     FOREIGN_ORIGIN = "foreign_origin"
@@ -59,6 +63,10 @@ _TEXT = {
     Code.NOT_REDUNDANT: "this arm has no elbow parameter",
     Code.BAD_INPUT: "malformed command",
     Code.NOT_ESTOPPED: "the e-stop is not latched",
+    Code.COLLISION: "the target collides: refused",
+    Code.PATH_COLLISION: "the motion to the target passes through a collision: refused",
+    Code.DEEPENS_VIOLATION: "the arm is inside a safety margin: only motions that increase "
+                            "the clearance are allowed",
     Code.UNAUTHORIZED: "a token is needed: 'Authorization: Bearer <token>' or the console's "
                        "cookie (open the URL hydroarm serve printed)",
     Code.FOREIGN_ORIGIN: "refused: the request comes from another web site (Origin)",

@@ -706,6 +706,12 @@ class Envelope:
         k = d.argmin(axis=0)
         return d[k, np.arange(len(k))], k
 
+    @property
+    def pair_is_environment(self) -> np.ndarray:
+        """(P,) True for pairs with the ground or a scene zone (margin ``margin``), False for
+        the arm's own pairs (capsule pairs, the base's fixed parts: ``self_margin``)."""
+        return self._pair_is_env
+
     # -- margins, the speed law, paths ------------------------------------------------------
     def pair_margins(self, margin: float = DEFAULT_MARGIN,
                      self_margin: float = DEFAULT_SELF_MARGIN) -> np.ndarray:

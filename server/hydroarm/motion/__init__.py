@@ -5,7 +5,7 @@
 * ``tracker``: the two as one explicit state machine, what the stream steps every tick.
 """
 
-from .elbow import ElbowMove
+from .elbow import ElbowMove, self_motion_samples
 from .generator import (
     ESTOP,
     HOLD,
@@ -19,4 +19,4 @@ from .generator import (
 from .tracker import Tracker
 
 __all__ = ["ESTOP", "HOLD", "TRACK", "VELOCITY_HEADROOM", "ElbowMove", "Margins",
-           "MotionGenerator", "Setpoint", "Tracker", "actuator_bounds"]
+           "MotionGenerator", "Setpoint", "Tracker", "actuator_bounds", "self_motion_samples"]

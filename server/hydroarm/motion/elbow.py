@@ -93,7 +93,7 @@ class ElbowMove:
         self._inp.max_jerk = [min(jz, 20.0)]
         try:
             res = self._otg.update(self._inp, self._out)
-        except RuckigError:
+        except (RuckigError, ValueError):  # ValueError: a Result code the binding lacks
             res = Result.Error
         if res not in (Result.Working, Result.Finished):
             raise ValueError("the elbow profile could not be computed")
@@ -105,3 +105,26 @@ class ElbowMove:
         self.q = choice.joints
         self.done = res == Result.Finished
         return self.q
+
+
+def self_motion_samples(arm, T: np.ndarray, q_start: np.ndarray, z_end: float,
+                        max_step: float = 0.02, max_samples: int = 2000) -> np.ndarray:
+    """Configurations (N, dof) along the self-motion of pose T from q_start to elbow height
+    z_end, as an elbow move follows it (each the IK solution nearest the one before), spaced
+    so that no joint moves more than ``max_step`` rad between two: what the safety envelope
+    checks before an elbow move starts. Raises ValueError where the manifold breaks off."""
+    q = np.asarray(q_start, dtype=float)
+    z0 = float(arm.elbow(q))
+    n = max(2, int(np.ceil(abs(z_end - z0) / 0.002)))  # 2 mm of elbow height per sample
+    while True:
+        out = [q]
+        for z in np.linspace(z0, z_end, n + 1)[1:]:
+            c = arm.solve_near(T, out[-1], float(z))
+            if not c.ok:
+                raise ValueError(f"no solution at z4 = {z:.4f} m: {c.reason}")
+            out.append(c.joints)
+        qs = np.array(out)
+        gap = float(np.max(np.abs(np.diff(qs, axis=0))))
+        if gap <= max_step or n >= max_samples:
+            return qs
+        n = min(max_samples, int(np.ceil(n * gap / max_step)) + 1)

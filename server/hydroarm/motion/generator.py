@@ -33,6 +33,11 @@ from ..robot import Robot
 
 TRACK, HOLD, ESTOP = "track", "hold", "estop"
 VELOCITY_HEADROOM = 0.97
+#: Below this ``speed_scale`` tracking brakes to a stop (velocity interface, target speed 0)
+#: instead of planning at a vanishing speed limit, whose duration overflows ruckig's range
+#: (``ErrorTrajectoryDuration`` once the arm moves faster than the limit); it resumes toward
+#: the target when the scale is back above it.
+STOP_SCALE = 0.02
 
 
 @dataclass(frozen=True)
@@ -115,6 +120,11 @@ class MotionGenerator:
         self._horizon = np.array([2 * self.dt + 0.005, 0.25 * brake, 0.5 * brake, brake])
         self._J_ahead: np.ndarray | None = None
         self._ticks_since_ahead = 0
+        #: Factor in [0, 1] on every actuator's speed limit, set before each tick by whoever
+        #: guards the motion (the safety envelope's speed law, ``Tracker.guard``); ruckig then
+        #: brakes to it within the acceleration and jerk limits.
+        self.speed_scale = 1.0
+        self._guard_stop = False  # braking because speed_scale < STOP_SCALE
         self.mode = HOLD
         self.reset(q0)
 
@@ -191,6 +201,16 @@ class MotionGenerator:
         qd = np.linalg.solve(self._J, xd)
         return Setpoint(TRACK, q, qd, x.copy(), xd.copy(), False, False)
 
+    def heading(self) -> np.ndarray:
+        """The joint-velocity direction of the motion now (rad/s, any magnitude): the current
+        velocity, or from rest the first step toward the target (actuator space, through the
+        lever arms here); zeros at rest on the target."""
+        moving = np.abs(self._xd) > 1e-12
+        dx = self._xd if np.any(moving) else self._target - self._x
+        if not np.any(np.abs(dx) > 1e-12):
+            return np.zeros(self.arm.dof)
+        return np.linalg.solve(self._J, dx)
+
     def limits_here(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Actuator speed, acceleration and jerk limits at the current configuration."""
         self._update_limits()
@@ -202,6 +222,7 @@ class MotionGenerator:
         clamped = False
         if self.mode != ESTOP:
             self._update_limits()
+            self._follow_guard()
             res = self._update()
             if res not in (Result.Working, Result.Finished):
                 # Invalid input should not happen; stop where we are rather than guess.
@@ -258,6 +279,7 @@ class MotionGenerator:
         return rows
 
     def _set_input(self, target_velocity_mode: bool) -> None:
+        self._guard_stop = False
         inp = self._inp
         inp.current_position = self._x.tolist()
         inp.current_velocity = self._xd.tolist()
@@ -303,23 +325,46 @@ class MotionGenerator:
             coupling = np.abs(Js[:, row, pj]).max()
             share = lever[row] * arm.max_velocity[yj] - coupling * arm.max_velocity[pj]
             v[row] = min(v[row], max(share, 0.1 * lever[row] * arm.max_velocity[yj]))
+        v_floor = 1e-6 * np.maximum(v, 1e-9)
+        if self.speed_scale < 1.0:
+            v = self._scaled(v, v_floor)
         # Braking room: v^2 / (2a) + v a / (2 j) <= distance to the bound in that direction.
         room_hi = np.maximum(self.hi - self._x, 0.0)
         room_lo = np.maximum(self._x - self.lo, 0.0)
         v_hi = np.minimum(v, self._brake_speed(room_hi, a, j))
         v_lo = np.minimum(v, self._brake_speed(room_lo, a, j))
-        v_floor = 1e-6 * np.maximum(v, 1e-9)
         self._v_plain, self._a_plain, self._j_plain = v, a, j
         self._inp.max_velocity = np.maximum(v_hi, v_floor).tolist()
         self._inp.min_velocity = (-np.maximum(v_lo, v_floor)).tolist()
         self._inp.max_acceleration = a.tolist()
         self._inp.max_jerk = j.tolist()
 
+    def _follow_guard(self) -> None:
+        """Tracking: brake to a stop while ``speed_scale`` < STOP_SCALE, go on toward the target
+        once it is back above (the switch keeps position, velocity and acceleration)."""
+        stop = self.mode == TRACK and self.speed_scale < STOP_SCALE
+        if stop == self._guard_stop:
+            return
+        self._guard_stop = stop
+        inp = self._inp
+        if stop:
+            inp.control_interface = ControlInterface.Velocity
+            inp.target_velocity = [0.0] * self.n
+        else:
+            inp.control_interface = ControlInterface.Position
+            inp.target_position = self._target.tolist()
+            inp.target_velocity = [0.0] * self.n
+        inp.target_acceleration = [0.0] * self.n
+
+    def _scaled(self, v: np.ndarray, v_floor: np.ndarray) -> np.ndarray:
+        """The speed limits times ``speed_scale`` (never below the floor ruckig needs)."""
+        return np.maximum(v * max(float(self.speed_scale), 0.0), v_floor)
+
     def _update(self) -> Result:
         """One ruckig update; if it fails, once more without braking caps or synchronisation."""
         try:
             return self._otg.update(self._inp, self._out)
-        except RuckigError:
+        except (RuckigError, ValueError):  # ValueError: a Result code the binding lacks
             pass
         # ruckig's time synchronisation between axes fails on rare inputs ("error in step 2");
         # each axis on its own time-optimal profile always has a solution.
@@ -328,7 +373,7 @@ class MotionGenerator:
         self._inp.synchronization = Synchronization.No
         try:
             return self._otg.update(self._inp, self._out)
-        except RuckigError:
+        except (RuckigError, ValueError):
             return Result.Error
         finally:
             self._inp.synchronization = Synchronization.Time

@@ -13,12 +13,13 @@ Two explicit modes of motion, never switched silently:
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 
 import numpy as np
 
 from ..robot import Robot
 from .elbow import ElbowMove
-from .generator import ESTOP, HOLD, Margins, MotionGenerator, Setpoint
+from .generator import ESTOP, HOLD, STOP_SCALE, TRACK, Margins, MotionGenerator, Setpoint
 
 log = logging.getLogger("hydroarm.motion")
 
@@ -38,6 +39,10 @@ class Tracker:
         self.stopped_reason: str | None = None  # why the last elbow move ended early, if it did
         self.version = 0  # counts commands: a reader can tell which target is newer
         self._quiet = False  # at rest and nothing commanded since: the next tick is the same
+        #: The speed guard (the safety envelope's per-tick hook): ``guard(q, direction)`` ->
+        #: a factor in [0, 1] on the speed of a motion at joints q heading along ``direction``
+        #: (rad/s; only its direction counts). None: nothing guards. See ``_apply_guard``.
+        self.guard: Callable[[np.ndarray, np.ndarray], float] | None = None
 
     # -- reading ----------------------------------------------------------------------------
     @property
@@ -131,6 +136,7 @@ class Tracker:
         """
         if self._quiet:
             return self.last
+        self._apply_guard()
         move = self.elbow_move
         if move is None or self.gen.mode == ESTOP:
             sp = self.gen.step()
@@ -152,3 +158,36 @@ class Tracker:
         self.last = sp
         self._quiet = sp.at_target and self.elbow_move is None and not sp.clamped
         return sp
+
+    # -- the speed guard ----------------------------------------------------------------------
+    def _apply_guard(self, direction: np.ndarray | None = None) -> float:
+        """Ask ``guard`` how fast this tick may move, and set the generator's speed scale.
+
+        The one hook every mode of motion goes through, once per tick before it moves (``step``
+        calls it for tracking and elbow moves). ``direction`` is the joint velocity the mode
+        would command at full speed; None: the motion now (the generator's velocity) or, from
+        rest, toward where it is going (the joint target; an elbow move's end). The scale
+        multiplies every actuator's speed limit (``MotionGenerator.speed_scale``), which
+        ruckig brakes to within the acceleration and jerk limits; ``limits_here`` (the elbow
+        profile's limits) shows it too. A rate-control mode calls this with its commanded
+        joint rates and must also multiply the velocity it commands by the returned scale:
+        ruckig's velocity interface does not apply the speed limits. Below ``STOP_SCALE``
+        tracking brakes to a stop until the scale recovers, and an elbow move brakes on its
+        manifold and ends. Holding and e-stop are never slowed (they stop).
+        """
+        gen = self.gen
+        moving = self.elbow_move is not None or gen.mode == TRACK
+        if self.guard is None or not moving or gen.mode == ESTOP:
+            gen.speed_scale = 1.0
+            return 1.0
+        if direction is None:
+            direction = gen.heading()
+            if self.elbow_move is not None and not np.any(direction):
+                direction = self._target - gen.joints  # an elbow move from rest
+        scale = float(self.guard(gen.joints, direction)) if np.any(direction) else 1.0
+        gen.speed_scale = scale
+        move = self.elbow_move
+        if move is not None and scale < STOP_SCALE and not move.stopping:
+            move.stop()  # brake on the manifold (the tool stays held); the move ends there
+            self.stopped_reason = "stopped by the safety envelope"
+        return scale

@@ -49,7 +49,9 @@ class StreamClient:
         self._stopping = False
 
     # -- lifecycle ---------------------------------------------------------------------------
-    def start(self, timeout: float = 30.0) -> StreamClient:
+    def start(self, timeout: float = 120.0) -> StreamClient:
+        """Spawn the stream and wait until it is ready (its envelope kernels compiled: loaded
+        from numba's cache in well under a second, compiled in 5-25 s the first time)."""
         ctx = multiprocessing.get_context("spawn")  # never fork a process with Zenoh open
         parent, child = ctx.Pipe(duplex=True)
         self._proc = ctx.Process(target=process.main, args=(child, self.settings),

@@ -27,6 +27,8 @@ import zenoh
 
 from .. import bus, load_robot
 from ..command import Code, Commander, Outcome
+from ..command.safety import Safety
+from ..envelope import Envelope, Scene
 from ..motion import ESTOP, HOLD, Setpoint, Tracker
 from .protocol import StreamSettings
 
@@ -100,7 +102,7 @@ class StreamNode:
         self.tracker = Tracker(arm, self.rate_hz, arm.home)
         self.commander = Commander(arm, self.tracker, lease_ttl_s=settings.lease_ttl_s,
                                    controller_timeout_s=settings.controller_timeout_s,
-                                   name=settings.name)
+                                   name=settings.name, safety=self._safety(settings))
         self.stats = {"ticks": 0, "late_ticks": 0, "skipped_ticks": 0, "max_late_s": 0.0,
                       "clamps": 0, "started_ns": time.time_ns()}
         self._intervals = collections.deque(maxlen=max(100, int(self.rate_hz)))
@@ -188,7 +190,34 @@ class StreamNode:
             # state already shows what its command did.
             self.mailbox.reply(("reply", call_id, result, status))
 
+    def _safety(self, settings: StreamSettings) -> Safety | None:
+        """The safety envelope of the arm against the initial scene, its kernels compiled (or
+        loaded from numba's cache) before the first tick."""
+        if not settings.envelope:
+            return None
+        env = Envelope(self.arm, Scene.from_dict(settings.scene or {}))
+        log.info("envelope ready: %d zones, margin %.3f m (kernels in %.2f s)",
+                 len(env.scene.zones), settings.envelope_margin, env.warm_up())
+        return Safety(env, self.tracker, margin=settings.envelope_margin)
+
+    def _prepare(self, op: str, kw: dict):
+        """The costly, pure part of a command, done before it takes the lock so the tick never
+        waits on it: a motion's collision check (the kernels run without the GIL), a new
+        scene's compilation. The commander uses the result, or redoes it if the scene changed
+        in between."""
+        c = self.commander
+        if c.safety is None or op not in ("target", "elbow", "scene"):
+            return None
+        if op == "scene":
+            return c.prepare_scene(kw["scene"])
+        with self.lock:
+            if c.lease_check(kw.get("lease"), time.monotonic()) is not None:
+                return None  # refused anyway
+            check = c.motion_check(kw["joints"], kw.get("path"))
+        return check.run() if check is not None else None
+
     def _handle(self, op: str, kw: dict):
+        prepared = self._prepare(op, kw)
         now = time.monotonic()
         c = self.commander
         with self.lock:
@@ -200,10 +229,14 @@ class StreamNode:
                 out = c.release(kw.get("lease"), kw["source"], now)
             elif op == "target":
                 out = c.target_joints(kw["joints"], kw.get("lease"), kw["source"], now,
-                                      kw.get("kind", "target"))
+                                      kw.get("kind", "target"), check=prepared)
             elif op == "elbow":
                 out = c.elbow(kw["pose"], kw["elbow"], kw["joints"], kw.get("lease"),
-                              kw["source"], now)
+                              kw["source"], now, path=kw.get("path"), check=prepared)
+            elif op == "scene":
+                out = c.set_scene(prepared or kw["scene"], kw.get("lease"), kw["source"], now)
+            elif op == "get_scene":
+                out = c.scene()
             elif op == "hold":
                 out = c.hold(kw.get("reason", "hold requested"), kw["source"])
             elif op == "estop":
@@ -261,6 +294,7 @@ class StreamNode:
                        "elbow": float(arm.elbow(target)) if arm.redundant else None,
                        "elbow_move": self.tracker.elbow_move is not None},
             "setpoint": setpoint, "feedback": c.controller.feedback,
+            "clearance": c.envelope_status(),
             "stream": {**self.stats, "refused": c.stats.refused, "accepted": c.stats.accepted,
                        "lease_lapses": c.stats.lease_lapses, "scheduling": self.scheduling,
                        "pid": _pid()},

@@ -3,7 +3,8 @@
 The front spawns the stream with ``StreamSettings`` and talks to it over one duplex pipe:
 
 * front -> stream: ``("call", id, op, kwargs)``; ops: ``take``, ``renew``, ``release``,
-  ``target``, ``elbow``, ``hold``, ``estop``, ``reset_estop``, ``stop``;
+  ``target``, ``elbow``, ``hold``, ``estop``, ``reset_estop``, ``stop``, ``scene`` (set the
+  ground and keep-out zones; needs the lease), ``get_scene``;
 * stream -> front: ``("ready", info)`` once, ``("reply", id, outcome, status)`` for each
   call (the status right after it),
   ``("status", dict)`` at ``status_hz``, ``("fatal", message)`` if it cannot run.
@@ -34,6 +35,9 @@ class StreamSettings:
     scheduling: str = "auto"  # auto: SCHED_FIFO if permitted, else nice -10, else as is
     fifo_priority: int = 50
     log_level: str = "INFO"
+    envelope: bool = True  # check commands and guard the speed against a scene
+    scene: dict | None = None  # the initial scene (``Scene.to_dict()``); None: the floor only
+    envelope_margin: float = 0.05  # m, arm to ground and zones
 
 
 def endpoint_with_port(endpoint: str, port: int) -> str | None:
