@@ -36,8 +36,10 @@ VELOCITY_HEADROOM = 0.97
 #: Below this ``speed_scale`` tracking brakes to a stop (velocity interface, target speed 0)
 #: instead of planning at a vanishing speed limit, whose duration overflows ruckig's range
 #: (``ErrorTrajectoryDuration`` once the arm moves faster than the limit); it resumes toward
-#: the target when the scale is back above it.
-STOP_SCALE = 0.02
+#: the target when the scale is back above it. (The same braking takes over for a tick in
+#: which ruckig fails at a scaled limit.) Small: above it the arm creeps on toward a target
+#: that is close to a margin, it does not stall short of it.
+STOP_SCALE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -374,9 +376,21 @@ class MotionGenerator:
         try:
             return self._otg.update(self._inp, self._out)
         except (RuckigError, ValueError):
-            return Result.Error
+            pass
         finally:
             self._inp.synchronization = Synchronization.Time
+        if self._guard_stop or self.speed_scale >= 1.0 or self.mode != TRACK:
+            return Result.Error
+        # A scaled limit ruckig cannot plan with (a duration beyond its range): brake instead.
+        self._update_limits()
+        self._guard_stop = True
+        self._inp.control_interface = ControlInterface.Velocity
+        self._inp.target_velocity = [0.0] * self.n
+        self._inp.target_acceleration = [0.0] * self.n
+        try:
+            return self._otg.update(self._inp, self._out)
+        except (RuckigError, ValueError):
+            return Result.Error
 
     @staticmethod
     def _brake_speed(room: np.ndarray, a: np.ndarray, j: np.ndarray) -> np.ndarray:
