@@ -274,7 +274,7 @@ def create_app(dashboard: Dashboard, console: Any = None, *, policy: AccessPolic
         return {"accepted": True, "released": True, "estop": snap.get("estop"), "reason": None}
 
     # -- the scene: ground and keep-out zones ------------------------------------------------
-    @app.get("/api/scene", response_model=SceneBody)
+    @app.get("/api/scene", response_model=SceneBody, response_model_exclude_none=True)
     def get_scene():
         """The ground height and keep-out zones every target and every tick is checked
         against (base frame, metres)."""
