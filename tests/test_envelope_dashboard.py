@@ -467,3 +467,75 @@ def test_state_reports_the_nearest_pair(fresh, probe):
     assert independent - 0.1 <= c["distance"] <= independent + 1e-9
     assert c["self"]["margin"] < MARGIN and c["self"]["distance"] > 0
     assert c["speed_scale"] == 1.0 and c["limiting"] is None
+
+
+# -- the console in a real browser ----------------------------------------------------------------
+def zone_pixels(png: bytes) -> int:
+    """Pixels of the translucent orange zones over the light background."""
+    import io
+
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return int(np.sum((r > 225) & (g > 150) & (g < 222) & (b > 120) & (b < 205) & (r - b > 35)))
+
+
+def test_the_console_draws_zones_edits_them_and_explains_refusals(browser):
+    from test_console_browser import open_console, set_slider, take_control
+
+    stack = Stack("hrm7", rate_hz=100.0, console=True, take_lease=False)
+    ctx = None
+    try:
+        arm = stack.arm
+        ctx, pg, frame = open_console(browser, stack)
+        frame.get_by_text("Nearest:").first.wait_for(timeout=30_000)
+        view = pg.locator("#viewer")
+        time.sleep(4.0)  # the first frames with software WebGL
+        before = zone_pixels(view.screenshot())
+        # a zone from a script (REST): the console draws it
+        stack.take_lease("script")
+        q = swing(arm, 0, 0.5)
+        truck = box_at("truck", arm.fk(q)[:3, 3], 0.5)
+        assert put_scene(stack, [truck]).status_code == 200
+        assert stack.http.delete("/api/control", headers={LEASE: stack.lease}).status_code == 200
+        deadline = time.monotonic() + 30
+        drawn = before
+        while time.monotonic() < deadline and drawn < before + 3000:
+            time.sleep(1.0)
+            drawn = zone_pixels(view.screenshot())
+        assert drawn > before + 3000, (before, drawn)
+        # the operator jogs into it: refused, and the console says why in words
+        take_control(frame)
+        frame.get_by_role("button", name="Joints").click()
+        set_slider(frame, "q1 shoulder_yaw", float(np.degrees(q[0])))
+        frame.get_by_text("Jog refused").first.wait_for(timeout=10_000)
+        frame.get_by_text("would reach zone").first.wait_for(timeout=10_000)
+        explained = frame.get_by_text("would reach zone").first.inner_text()
+        assert "truck" in explained and "pick a target clear of" in explained
+        assert abs(stack.dashboard.target_joints()[0] - arm.home[0]) < 1e-5  # not flown
+        # the operator adds a box at the tool, then deletes it: both reach the stream's scene
+        frame.get_by_role("button", name="Add a box at the tool").click()
+        stack.wait(lambda: [z["name"] for z in stack.http.get("/api/scene").json()["zones"]]
+                   == ["truck", "box1"], 10, "the new box in the stream's scene")
+        scene = stack.http.get("/api/scene").json()
+        q_now = stack.state()["setpoint"]["joints"]["position"]
+        assert np.allclose(scene["zones"][1]["box"]["center"], arm.fk(q_now)[:3, 3],
+                           atol=1e-6)
+        frame.get_by_text("INSIDE THE MARGIN").first.wait_for(timeout=10_000)
+        stack.wait(lambda: stack.console.zones._selected == "box1", 5, "box1 selected")
+        moved = stack.console.zones.move_zone(
+            next(iter(stack.console.operators._tab_of_client)), "box1",
+            arm.fk(arm.home)[:3, 3] + np.array([0.0, 0.0, 0.8]))
+        assert moved
+        center = stack.http.get("/api/scene").json()["zones"][1]["box"]["center"]
+        assert abs(center[2] - (arm.fk(arm.home)[2, 3] + 0.8)) < 1e-9
+        frame.get_by_role("button", name="Delete the zone").click()
+        stack.wait(lambda: [z["name"] for z in stack.http.get("/api/scene").json()["zones"]]
+                   == ["truck"], 10, "box1 deleted")
+        events = stack.http.get("/api/events", params={"kind": "scene"}).json()["events"]
+        assert events[0]["source"].startswith("console tab") and events[0]["accepted"]
+    finally:
+        if ctx is not None:
+            ctx.close()
+        stack.close()

@@ -342,7 +342,13 @@ class Dashboard:
         self._sync_scene()
         return self.envelope.scene.to_dict()
 
+    @property
+    def known_scene_version(self) -> int:
+        """The version of the scene the front's envelope has (-1: no envelope)."""
+        return self._scene_version
+
     def scene_version(self) -> int:
+        """The stream's scene version (from its last status)."""
         st = self.status
         clearance = (st or {}).get("clearance")
         return clearance["scene_version"] if clearance else self._scene_version

@@ -36,6 +36,7 @@ from .controls import DEG, Controls
 from .operator import Operators
 from .page import PROXY_HEADER, TAB_HEADER, find_dir, mount_page
 from .scene import ArmScene
+from .zones import ZonePanel
 
 log = logging.getLogger("hydroarm.console")
 
@@ -136,6 +137,7 @@ class Console:
         q0 = self.dashboard.target_joints()
         self.scene = ArmScene(self.server, self.arm, q0, meshes)
         self.controls = c = Controls(self.server, self.arm, q0)
+        self.zones = ZonePanel(self, meshes) if self.dashboard.envelope is not None else None
         self.scene.gizmo.on_update(self._on_gizmo)
         c.estop_button.on_click(self._on_estop)
         c.reset_button.on_click(self._on_reset)
@@ -425,6 +427,8 @@ class Console:
         if self._shown_target is None or np.abs(target - self._shown_target).max() > 1e-9:
             self._sync_inputs()  # a target from REST or elsewhere: show it
         self.controls.show_status(self.dashboard.snapshot())
+        if self.zones is not None:
+            self.zones.frame(st, q_cmd)
         self.controls.show_actuators(x_cmd)
         self._refresh_notes()
         if k % 6 == 0:
