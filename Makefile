@@ -39,3 +39,4 @@ plots: $(VENV)/.installed
 
 screenshots: $(VENV)/.installed system-deps
 	$(PY) scripts/screenshots.py --out docs/img
+	$(PY) scripts/envelope_screenshot.py --out docs/img

@@ -471,14 +471,14 @@ def test_state_reports_the_nearest_pair(fresh, probe):
 
 # -- the console in a real browser ----------------------------------------------------------------
 def zone_pixels(png: bytes) -> int:
-    """Pixels of the translucent orange zones over the light background."""
+    """Pixels of the translucent violet zones over the light background."""
     import io
 
     from PIL import Image
 
     img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
     r, g, b = img[..., 0], img[..., 1], img[..., 2]
-    return int(np.sum((r > 225) & (g > 150) & (g < 222) & (b > 120) & (b < 205) & (r - b > 35)))
+    return int(np.sum((b > 180) & (b - g > 15) & (b - r > 5) & (r > 120) & (g > 100)))
 
 
 def test_the_console_draws_zones_edits_them_and_explains_refusals(browser):

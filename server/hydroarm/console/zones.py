@@ -34,12 +34,13 @@ from ..envelope.kernel import BIG
 
 log = logging.getLogger("hydroarm.console")
 
-ZONE_COLOR = (240, 120, 40)
+ZONE_COLOR = (120, 90, 210)  # violet: apart from the yellow links, the amber and the red
 ZONE_OPACITY = 0.35
-SELECTED_COLOR = (250, 180, 60)
+SELECTED_COLOR = (70, 40, 230)
 FLASH_COLOR = (220, 30, 30)
-AMBER = (255, 176, 0)
-RED = (225, 30, 30)
+AMBER = (255, 140, 0)
+RED = (215, 20, 20)
+OVERLAY_OPACITY = 0.85
 #: A body closer than margin + this (m) to the ground or a zone is drawn amber.
 AMBER_BAND = 0.15
 #: How long a zone named by a refusal stays red (s).
@@ -121,7 +122,7 @@ class ZonePanel:
         def overlay(node: str, mesh) -> viser.MeshHandle:
             v = np.asarray(mesh.vertices) + 0.004 * np.asarray(mesh.vertex_normals)
             return s.add_mesh_simple(f"{node}/clearance", v, np.asarray(mesh.faces),
-                                     color=AMBER, opacity=0.6, visible=False)
+                                     color=AMBER, opacity=OVERLAY_OPACITY, visible=False)
 
         for k, m in enumerate(links):
             if k < len(names) and k > 0:
