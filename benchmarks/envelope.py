@@ -163,6 +163,36 @@ def run(robot: str, scene_kind: str, ticks: int, seed: int) -> dict:
     return row
 
 
+def tracker_ticks(robot: str, ticks: int, seed: int) -> dict:
+    """The stream's motion tick (``Tracker.step``) with the speed guard and without it, the
+    two trackers stepped alternately on the same targets in the site scene: what the guard
+    adds to a tick."""
+    from hydroarm.command.safety import Safety
+    from hydroarm.motion import Tracker
+
+    arm = load_robot(robot)
+    env0 = Envelope(arm)
+    env = env0.with_scene(make_scene(env0, "site", seed))
+    goals = [g for g in random_configurations(arm, 200, seed)
+             if env.check_path(sample_segment(arm, arm.home, g, 0.02)) is None][:20]
+    plain, guarded = Tracker(arm, 1000.0, arm.home), Tracker(arm, 1000.0, arm.home)
+    Safety(env, guarded)
+    t: dict[str, list] = {"plain": [], "guarded": []}
+    for goal in goals:
+        plain.track(goal)
+        guarded.track(goal)
+        for _ in range(ticks // len(goals)):
+            done = True
+            for name, tr in (("plain", plain), ("guarded", guarded)):
+                t0 = time.perf_counter_ns()
+                sp = tr.step()
+                t[name].append(time.perf_counter_ns() - t0)
+                done &= sp.at_target
+            if done:
+                break
+    return {k: stats(np.array(v) / 1000.0) for k, v in t.items()}
+
+
 WARM_UP = """
 import time
 t0 = time.perf_counter()
@@ -240,6 +270,12 @@ def main() -> None:
     if ratios:
         print(f"clearance query, coal / compiled median time: {min(ratios):.1f}x .. "
               f"{max(ratios):.1f}x")
+    for robot in ("hrm7", "hydm6"):
+        tt = tracker_ticks(robot, args.ticks, args.seed)
+        print(f"{robot}: Tracker.step() at 1 kHz, site scene, p50 / p99: without the guard "
+              f"{tt['plain']['p50']:.0f} / {tt['plain']['p99']:.0f} us, with it "
+              f"{tt['guarded']['p50']:.0f} / {tt['guarded']['p99']:.0f} us (the guard adds "
+              f"{tt['guarded']['p50'] - tt['plain']['p50']:.0f} us at the median)")
     if not args.no_start_up:
         cold, warm, build = start_up_cost()
         print(f"start-up (fresh process, hrm7): Envelope(arm) + imports {build:.2f} s; "

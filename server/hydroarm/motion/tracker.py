@@ -181,10 +181,15 @@ class Tracker:
             gen.speed_scale = 1.0
             return 1.0
         if direction is None:
-            direction = gen.heading()
-            if self.elbow_move is not None and not np.any(direction):
-                direction = self._target - gen.joints  # an elbow move from rest
-        scale = float(self.guard(gen.joints, direction)) if np.any(direction) else 1.0
+            last = self.last
+            if last is not None and last.mode == TRACK and not last.at_target and \
+                    np.abs(last.joint_velocity).max() > 1e-12:
+                direction = last.joint_velocity  # moving: as the last tick left it
+            else:
+                direction = gen.heading()  # from rest: toward the target
+                if self.elbow_move is not None and not np.any(direction):
+                    direction = self._target - gen.joints  # an elbow move from rest
+        scale = float(self.guard(gen.joints, direction))
         gen.speed_scale = scale
         move = self.elbow_move
         if move is not None and scale < STOP_SCALE and not move.stopping:
