@@ -539,3 +539,47 @@ def test_the_console_draws_zones_edits_them_and_explains_refusals(browser):
         if ctx is not None:
             ctx.close()
         stack.close()
+
+
+# -- hydroarm serve --scene -----------------------------------------------------------------------
+def test_serve_takes_a_scene_file_and_a_margin(tmp_path):
+    from conftest import TOKEN, free_port
+    from test_cli_serve import spawn, stop, wait_online
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[zones]]\nname = "truck"\nbox = { center = [1, 0, 0.5], size = [1, -2, 1] }\n')
+    proc = spawn("serve", "--no-console", "--scene", str(bad), "--port", str(free_port()),
+                 "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}")
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and "zones[0].box.size[1]: must be > 0" in out, out
+    good = tmp_path / "site.toml"
+    good.write_text('ground_z = -0.1\n\n[[zones]]\nname = "truck"\n'
+                    'box = { center = [1.6, 0.0, 0.6], size = [1.2, 2.4, 1.2] }\n\n'
+                    '[[zones]]\nname = "operator"\n'
+                    'cylinder = { center = [0.0, -1.5, 0.9], radius = 0.4, height = 1.8 }\n')
+    http = free_port()
+    proc = spawn("serve", "--no-console", "--scene", str(good), "--envelope-margin", "0.08",
+                 "--port", str(http), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}")
+    try:
+        url = f"http://127.0.0.1:{http}"
+        wait_online(url, 120)
+        auth = {"Authorization": f"Bearer {TOKEN}"}
+        scene = httpx_get(f"{url}/api/scene", auth)
+        assert scene == {"ground_z": -0.1, "zones": [
+            {"name": "truck", "box": {"center": [1.6, 0.0, 0.6], "size": [1.2, 2.4, 1.2]}},
+            {"name": "operator", "cylinder": {"center": [0.0, -1.5, 0.9], "radius": 0.4,
+                                             "height": 1.8}}]}
+        clearance = httpx_get(f"{url}/api/state", auth)["clearance"]
+        assert clearance["env_margin"] == 0.08 and clearance["zones"] == 2
+        assert clearance["ground_z"] == -0.1
+    finally:
+        out = stop(proc)
+    assert "envelope ready: 2 zones, margin 0.080 m" in out
+
+
+def httpx_get(url: str, headers: dict) -> dict:
+    import httpx
+
+    r = httpx.get(url, headers=headers, timeout=10)
+    assert r.status_code == 200, r.text
+    return r.json()

@@ -69,7 +69,7 @@ class Dashboard:
             envelope=envelope, scene=(scene or Scene()).to_dict(),
             envelope_margin=float(envelope_margin))
         #: The front's copy of the envelope (the console colours links by clearance with it),
-        #: kept on the stream's scene; built in ``start``.
+        #: kept on the stream's scene; built in ``start``, numpy (``compiled=False``).
         self.envelope: Envelope | None = None
         self._scene_version = -1
         self._initial_scene = scene or Scene()
@@ -85,11 +85,15 @@ class Dashboard:
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> Dashboard:
         if self._settings["envelope"]:
-            # Built here first: this compiles the envelope's kernels (or loads numba's cache)
-            # at normal priority, and the stream process then finds them cached.
-            self.envelope = Envelope(self.arm, self._initial_scene)
-            log.info("envelope kernels ready in %.2f s", self.envelope.warm_up())
+            # The front's copy runs on numpy (the console asks it a few times a second): no
+            # compiled kernels to load here; the stream process loads them (or compiles them,
+            # the first time on a machine) before its first tick.
+            self.envelope = Envelope(self.arm, self._initial_scene, compiled=False)
             self._scene_version = 0
+        self._start_stream()
+        return self
+
+    def _start_stream(self) -> None:
         s = self.session = bus.open_session(self._config)
         robot = self.arm.id
         self._pub_estop = bus.publisher(s, bus.key(robot, "estop"))
@@ -108,7 +112,6 @@ class Dashboard:
             self._close_session()
             raise
         log.info("stream process %s (%s)", self.stream.pid, self.stream.info.get("scheduling"))
-        return self
 
     def stop(self) -> None:
         """End the stream with a hold, then close the front's Zenoh session."""

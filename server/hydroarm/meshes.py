@@ -24,13 +24,16 @@ import weakref
 from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from .actuation import LinkageCylinder, RpyWristCylinders
 from .kinematics import dh as dhmod
 from .robot import Robot, load_robot
+
+if TYPE_CHECKING:
+    import trimesh
 
 #: Facets around every round part: low poly, still round enough at console zoom.
 SECTIONS = 24
@@ -79,6 +82,8 @@ def _rod(p0, p1, radius: float, color) -> trimesh.Trimesh | None:
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
     if np.linalg.norm(p1 - p0) < 1e-6:
         return None
+    import trimesh  # here, not at the top: the stream needs cylinder_poses, not meshes
+
     return _colored(trimesh.creation.cylinder(radius=radius, segment=np.stack([p0, p1]),
                                               sections=SECTIONS), color)
 
@@ -100,11 +105,15 @@ def _beam(p0, p1, half_w: float, half_h: float, width_dir, color) -> trimesh.Tri
     y = _perp(x, width_dir)
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, np.cross(x, y), 0.5 * (p0 + p1)
+    import trimesh
+
     box = trimesh.creation.box(extents=(L, 2 * half_w, 2 * half_h), transform=T)
     return _colored(box, color)
 
 
 def _merge(parts: list) -> trimesh.Trimesh:
+    import trimesh
+
     return trimesh.util.concatenate([p for p in parts if p is not None])
 
 

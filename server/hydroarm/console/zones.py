@@ -15,8 +15,8 @@ clearance, the nearest pair drawn with its distance, refusals explained.
   explained in the panel in words, and the zone it names flashes red.
 
 Everything here runs on viser's event loop (see ``hydroarm.console``), computing on the
-front's copy of the envelope (``Dashboard.envelope``, compiled kernels: tens of microseconds
-a frame); calls to the stream run on the console's command thread.
+front's copy of the envelope (``Dashboard.envelope``, numpy: a few hundred microseconds, ten
+times a second); calls to the stream run on the console's command thread.
 """
 
 from __future__ import annotations
