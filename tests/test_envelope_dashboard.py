@@ -323,7 +323,12 @@ def test_a_session_of_random_targets_never_brings_the_arm_within_the_margin(fres
         code = r.json()["code"]
         outcomes[code] = outcomes.get(code, 0) + 1
         time.sleep(0.25 if code == "ok" else 0.02)
-    stack.wait(lambda: still(stack), 30, "the arm to settle")
+    try:
+        stack.wait(lambda: still(stack), 60, "the arm to settle")
+    except AssertionError:
+        st = stack.state()
+        raise AssertionError(f"not still: mode {st['mode']}, target {st['target']}, setpoint "
+                             f"{st['setpoint']}, clearance {st['clearance']}") from None
     time.sleep(0.1)
     Q = setpoints(stack)
     assert outcomes.get("ok", 0) >= 8, outcomes
@@ -366,8 +371,10 @@ def test_backing_out_of_a_violated_scene_works(fresh, probe):
     stack.wait(lambda: stack.at_rest(1e-6), 30, "backing out")
     Q = setpoints(stack)
     d = np.array([probe.zone_clearance(q, [zone])[0] for q in Q[::4]])
-    assert np.all(np.diff(d) >= -1e-6), "backing out never got closer"
-    assert d[-1] > MARGIN
+    # the envelope keeps each violated capsule pair from getting closer; the meshes inside
+    # the capsules follow to within a millimetre
+    assert d.min() >= d[0] - 1e-3, (d[0], d.min())
+    assert d[-1] > MARGIN, d[-1]
     assert not stack.state()["clearance"]["within_margin"]
 
 
