@@ -84,6 +84,9 @@ class ZonePanel:
         self._flash: tuple[str, float] | None = None
         self._events_seen = 0
         self._busy = False
+        self._line_shown: np.ndarray | None = None
+        self._q_shown: np.ndarray | None = None
+        self._shown_key: tuple | None = None
         self.stats = {"edits": 0, "edits_refused": 0, "redraws": 0}
         g = self.server.gui
         with g.add_folder("Keep-out zones"):
@@ -210,6 +213,11 @@ class ZonePanel:
             self._busy = False
 
     def _show_clearance(self, env, st: dict, q_cmd: np.ndarray) -> None:
+        key = (env, st.get("clearance", {}).get("speed_scale") if st.get("clearance") else None)
+        if (self._q_shown is not None and self._shown_key == key
+                and np.abs(q_cmd - self._q_shown).max() < 1e-5):
+            return  # nothing moved, nothing changed: nothing to send
+        self._q_shown, self._shown_key = np.array(q_cmd, dtype=float), key
         margin = self.dashboard.envelope_margin
         d = env.distances(q_cmd, influence=margin + AMBER_BAND + 1.0)[0]
         is_env = env.pair_is_environment & (d < 0.5 * BIG)
@@ -228,19 +236,26 @@ class ZonePanel:
                 h.visible = visible
         rows = np.flatnonzero(is_env)
         if not len(rows):
-            self.line.visible = self.label.visible = False
+            if self.line.visible:
+                self.line.visible = self.label.visible = False
             self._say_nearest("Nearest: nothing within reach.")
             return
         k = int(rows[np.argmin(d[rows])])
         a, b = env.pair_names[k]
         dist = float(d[k])
         pa, pb = env.witness(q_cmd, k)
-        self.line.points = np.array([[pa, pb]])
-        color = RED if dist <= margin else AMBER if dist < margin + AMBER_BAND else (60, 160, 90)
-        self.line.colors = np.array([[color, color]], dtype=np.uint8)
-        self.label.position = 0.5 * (pa + pb)
-        self.label.text = f"{dist:.3f} m"
-        self.line.visible = self.label.visible = True
+        shown = self._line_shown
+        # Only what changed goes to the browser (a redraw costs a software-WebGL page a lot).
+        if shown is None or np.abs(np.concatenate([pa, pb]) - shown).max() > 5e-4:
+            self._line_shown = np.concatenate([pa, pb])
+            self.line.points = np.array([[pa, pb]])
+            color = RED if dist <= margin else AMBER if dist < margin + AMBER_BAND else \
+                (60, 160, 90)
+            self.line.colors = np.array([[color, color]], dtype=np.uint8)
+            self.label.position = 0.5 * (pa + pb)
+            self.label.text = f"{dist:.3f} m"
+        if not self.line.visible:
+            self.line.visible = self.label.visible = True
         c = st.get("clearance") or {}
         scale = c.get("speed_scale")
         speed = "" if scale is None else f" · speed allowed **{100 * scale:.0f} %**"
