@@ -336,9 +336,12 @@ def test_two_tabs_leave_a_clean_server_log(browser, stack, caplog, capfd):
             set_slider(frame1, "q1 shoulder_yaw", value)
             time.sleep(1.0)
         frame2.get_by_text("Watching.").wait_for(timeout=10_000)
-        frames = stack.console.stats["frames"]
+        before = dict(stack.console.stats)
         time.sleep(3.0)
-        assert stack.console.stats["frames"] > frames + 30  # the frame loop kept running
+        after = stack.console.stats
+        assert after["loop_ticks"] > before["loop_ticks"] + 30  # the frame loop kept running
+        # ... and drew what came (the stream's status comes at >= 5 Hz at rest)
+        assert after["frames"] > before["frames"] + 5
     finally:
         ctx1.close()
         ctx2.close()

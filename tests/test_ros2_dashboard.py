@@ -407,13 +407,14 @@ def test_a_hydroarm_controller_wins_over_joint_states(stack, controller):
     t_ns = time.time_ns()
     stack.start_sim()  # a hydroarm `state` controller appears: it takes over
     try:
-        stack.wait(lambda: (api_state(stack)["feedback"] or {}).get("source") == "sim", 10,
+        stack.wait(lambda: str((api_state(stack)["feedback"] or {}).get("source")).startswith(
+            "sim-"), 10,
                    "the sim in charge")
         assert online(stack)
         ignored = ros2_stats(stack).get("joint_states_ignored", 0)
         for _ in range(20):  # /joint_states keep coming and are ignored
             fb = api_state(stack)["feedback"]
-            assert fb is not None and fb["source"] == "sim"
+            assert fb is not None and fb["source"].startswith("sim-")  # the sim's instance id
             time.sleep(0.05)
         stack.wait(lambda: ros2_stats(stack).get("joint_states_ignored", 0) > ignored + 50, 5,
                    "ROS samples counted as ignored")

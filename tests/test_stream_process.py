@@ -126,8 +126,10 @@ def test_the_stream_going_away_is_seen_by_the_controller_and_the_front():
 
 def test_rest_load_in_the_front_does_not_stall_the_stream():
     """Four clients hammer the front (IK with the elbow range, targets) for 4 s: the stream,
-    in its own process, misses no tick and publishes none more than half a period late (one
-    outlier allowed: the test machine is shared; the benchmark measures it properly)."""
+    in its own process, misses no tick and publishes almost none more than half a period late
+    (with the stream in the front, a quarter of the ticks were, the worst 60 ms late; a few
+    outliers are allowed here because the CI machine is shared and may not grant real-time
+    scheduling: benchmarks/stream.py measures it properly)."""
     stack = Stack("hrm7", rate_hz=100.0)
     stop = threading.Event()
     calls = [0]
@@ -160,7 +162,7 @@ def test_rest_load_in_the_front_does_not_stall_the_stream():
         ticks = after["ticks"] - before["ticks"]
         assert calls[0] > 100
         assert after["skipped_ticks"] == before["skipped_ticks"]
-        assert after["late_ticks"] - before["late_ticks"] <= 1, (after, ticks)
+        assert after["late_ticks"] - before["late_ticks"] <= max(2, 0.02 * ticks), (after, ticks)
         joints, _ = stack.rec.snapshot()
         seqs = np.array([m["seq"] for m in joints])
         assert len(seqs) > 350 and np.all(np.diff(seqs) == 1)

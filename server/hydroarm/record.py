@@ -335,8 +335,10 @@ class Replayer:
     ``start()`` opens a session on a private loopback endpoint (multicast off, nothing dialled)
     and a ``SimulatedController`` connected to it, started where the recording starts;
     ``play()`` publishes the recorded payloads, byte for byte, at their recorded pace divided by
-    ``speed``. With ``config`` given instead, it publishes there and starts no simulator: only
-    the CLI's explicit ``--to-network`` does that.
+    ``speed`` (one exception: into the private simulator the actuator setpoints name it as the
+    controller they were synced to; the recorded ones name the recorded controller instance,
+    which a new controller rightly ignores). With ``config`` given instead, it publishes there
+    and starts no simulator: only the CLI's explicit ``--to-network`` does that.
     """
 
     REPLAYED = ("setpoint/joints", "setpoint/actuators", "estop")
@@ -391,7 +393,18 @@ class Replayer:
                 time.sleep(0.01)
             if not self.states:
                 raise RuntimeError("the private simulator did not come up")
+            self.items = [(stamp, topic, self._for_private_sim(topic, data))
+                          for stamp, topic, data in self.items]
         return self
+
+    def _for_private_sim(self, topic: str, data: bytes) -> bytes:
+        if topic != bus.key(self.arm.id, "setpoint/actuators"):
+            return data
+        msg = json.loads(data)
+        if msg.get("controller") is None:
+            return data
+        msg["controller"] = self.sim.instance
+        return json.dumps(msg, separators=(",", ":")).encode()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         with contextlib.suppress(ValueError):

@@ -74,7 +74,8 @@ class Console:
         self.ui_rate_hz = ui_rate_hz
         self.operators = Operators(dashboard)
         self.proxy_secret = secrets.token_urlsafe(24)
-        self.stats = {"frames": 0, "gizmo_updates": 0, "gizmo_refused": 0,
+        #: loop_ticks: turns of the frame loop; frames: those that drew (something new came)
+        self.stats = {"loop_ticks": 0, "frames": 0, "gizmo_updates": 0, "gizmo_refused": 0,
                       "refused_connections": 0}
         self._mode = "Tool"
         self._dragging = False
@@ -401,6 +402,7 @@ class Console:
         t0 = time.monotonic()
         while not self._stopped.is_set():
             await asyncio.sleep(period)
+            self.stats["loop_ticks"] += 1
             try:
                 self._frame(k, time.monotonic() - t0)
             except Exception:

@@ -344,6 +344,8 @@ class StreamNode:
             else:
                 out = Outcome.refused(Code.BAD_INPUT, f"unknown op {op!r}")
             status = self._reply_status(now)
+            if op == "scene":  # what GET /api/state says right after PUT /api/scene
+                status["clearance"] = c.envelope_status()
         return out, status
 
     def _reply_status(self, now: float) -> dict:
