@@ -233,7 +233,13 @@ class Stack:
         self.wait(lambda: self.dashboard.controller_online, 10, "controller online")
         r = self.post("/api/target", json={"joints": self.arm.home.tolist()})
         assert r.status_code == 200, r.text
-        self.wait(self.at_rest, 30, "the arm home")
+        try:
+            self.wait(self.at_rest, 30, "the arm home")
+        except AssertionError as exc:  # say where it is stuck (mode, guard, setpoint)
+            st = self.state()
+            raise AssertionError(f"{exc}: mode {st['mode']}, setpoint {st['setpoint']}, "
+                                 f"target {st['target']}, clearance {st.get('clearance')}, "
+                                 f"stream {st.get('stream')}") from None
         if release:
             assert self.http.delete("/api/control", headers={
                 "X-Hydroarm-Lease": self.lease}).status_code == 200

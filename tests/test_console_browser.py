@@ -206,8 +206,12 @@ def test_space_bar_stops_the_arm_with_focus_inside_the_3d_view(page, stack):
     assert pg.evaluate("document.activeElement && document.activeElement.id") == "viewer"
     pg.keyboard.press("Space")
     stack.wait(lambda: stack.dashboard.estop_active, 5, "the e-stop from inside the view")
-    ev = stack.dashboard.events.recent(10, "estop")[0]
-    assert ev["message"] == "console page"
+    # the audit trail reaches the front over Zenoh, a moment after the stream's status
+    stack.wait(lambda: (stack.dashboard.events.recent(1, "estop") or [{}])[0].get("kind")
+               == "estop", 5,
+               "the e-stop's event")
+    ev = stack.dashboard.events.recent(1, "estop")[0]
+    assert ev["message"] == "console page" and ev["code"] == "ok"
 
 
 def test_a_failed_estop_is_shown_loudly_and_retried(page, stack):

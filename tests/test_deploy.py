@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -141,9 +142,22 @@ class Site:
                 [EXE, *args], cwd=self.workdir, stdout=out, stderr=subprocess.STDOUT,
                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
-    def start_router(self) -> None:
+    def start_router(self, timeout: float = 20.0) -> None:
+        """The router, and wait until it listens (a client-mode participant that dials it
+        before that gives up at once, as a Zenoh client does)."""
         self.spawn("router", "router", "--zenoh-config", str(DEPLOY / "router.json5"),
                    "--zenoh-listen", self.router)
+        port = int(self.router.rsplit(":", 1)[1])
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                return
+            except OSError:
+                if time.monotonic() > deadline or self.procs["router"].poll() is not None:
+                    log = self.log("router")
+                    raise AssertionError(f"the router did not listen\n{log}") from None
+                time.sleep(0.05)
 
     def start_dashboard(self) -> None:
         self.spawn("dashboard", "serve", "--robot", ROBOT, "--no-sim", "--no-console",
