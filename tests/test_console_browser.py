@@ -206,8 +206,12 @@ def test_space_bar_stops_the_arm_with_focus_inside_the_3d_view(page, stack):
     assert pg.evaluate("document.activeElement && document.activeElement.id") == "viewer"
     pg.keyboard.press("Space")
     stack.wait(lambda: stack.dashboard.estop_active, 5, "the e-stop from inside the view")
-    ev = stack.dashboard.events.recent(10, "estop")[0]
-    assert ev["message"] == "console page"
+    # the audit trail reaches the front over Zenoh, a moment after the stream's status
+    stack.wait(lambda: (stack.dashboard.events.recent(1, "estop") or [{}])[0].get("kind")
+               == "estop", 5,
+               "the e-stop's event")
+    ev = stack.dashboard.events.recent(1, "estop")[0]
+    assert ev["message"] == "console page" and ev["code"] == "ok"
 
 
 def test_a_failed_estop_is_shown_loudly_and_retried(page, stack):
@@ -336,9 +340,12 @@ def test_two_tabs_leave_a_clean_server_log(browser, stack, caplog, capfd):
             set_slider(frame1, "q1 shoulder_yaw", value)
             time.sleep(1.0)
         frame2.get_by_text("Watching.").wait_for(timeout=10_000)
-        frames = stack.console.stats["frames"]
+        before = dict(stack.console.stats)
         time.sleep(3.0)
-        assert stack.console.stats["frames"] > frames + 30  # the frame loop kept running
+        after = stack.console.stats
+        assert after["loop_ticks"] > before["loop_ticks"] + 30  # the frame loop kept running
+        # ... and drew what came (the stream's status comes at >= 5 Hz at rest)
+        assert after["frames"] > before["frames"] + 5
     finally:
         ctx1.close()
         ctx2.close()

@@ -36,6 +36,7 @@ from .controls import DEG, Controls
 from .operator import Operators
 from .page import PROXY_HEADER, TAB_HEADER, mount_page, package_dir
 from .scene import ArmScene
+from .zones import ZonePanel
 
 log = logging.getLogger("hydroarm.console")
 
@@ -73,7 +74,8 @@ class Console:
         self.ui_rate_hz = ui_rate_hz
         self.operators = Operators(dashboard)
         self.proxy_secret = secrets.token_urlsafe(24)
-        self.stats = {"frames": 0, "gizmo_updates": 0, "gizmo_refused": 0,
+        #: loop_ticks: turns of the frame loop; frames: those that drew (something new came)
+        self.stats = {"loop_ticks": 0, "frames": 0, "gizmo_updates": 0, "gizmo_refused": 0,
                       "refused_connections": 0}
         self._mode = "Tool"
         self._dragging = False
@@ -142,6 +144,7 @@ class Console:
         q0 = self.dashboard.target_joints()
         self.scene = ArmScene(self.server, self.arm, q0, meshes)
         self.controls = c = Controls(self.server, self.arm, q0)
+        self.zones = ZonePanel(self, meshes) if self.dashboard.envelope is not None else None
         self.scene.gizmo.on_update(self._on_gizmo)
         c.estop_button.on_click(self._on_estop)
         c.reset_button.on_click(self._on_reset)
@@ -399,6 +402,7 @@ class Console:
         t0 = time.monotonic()
         while not self._stopped.is_set():
             await asyncio.sleep(period)
+            self.stats["loop_ticks"] += 1
             try:
                 self._frame(k, time.monotonic() - t0)
             except Exception:
@@ -438,6 +442,8 @@ class Console:
         if self._shown_target is None or np.abs(target - self._shown_target).max() > 1e-9:
             self._sync_inputs()  # a target from REST or elsewhere: show it
         self.controls.show_status(self.dashboard.snapshot())
+        if self.zones is not None:
+            self.zones.frame(st, q_cmd)
         self.controls.show_actuators(x_cmd)
         self._refresh_notes()
         if charts:

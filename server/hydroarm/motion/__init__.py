@@ -6,7 +6,7 @@
 * ``tracker``: the three as one explicit state machine, what the stream steps every tick.
 """
 
-from .elbow import ElbowMove
+from .elbow import ElbowMove, self_motion_samples
 from .generator import (
     ESTOP,
     HOLD,
@@ -22,4 +22,4 @@ from .tracker import Tracker
 
 __all__ = ["ESTOP", "HOLD", "RATE", "TRACK", "VELOCITY_HEADROOM", "ElbowMove", "Margins",
            "MotionGenerator", "RateCommand", "ServoMove", "ServoSettings", "Setpoint", "Tracker",
-           "actuator_bounds"]
+           "actuator_bounds", "self_motion_samples"]

@@ -54,7 +54,7 @@ from ruckig import (
     Trajectory,
 )
 
-from .generator import MotionGenerator
+from .generator import STOP_SCALE, MotionGenerator
 
 RATE = "rate"
 TWIST, JOINTS = "twist", "joints"
@@ -264,6 +264,10 @@ class ServoMove:
         # what the last tick saw (for the status and the console)
         self.scale = 0.0  # the fraction of the command being followed
         self.limited_by: str | None = None
+        #: the safety envelope's speed guard (``Tracker.guard``): (q, joint direction) -> a
+        #: factor in [0, 1] on the speed limits; None: nothing guards
+        self.guard = None
+        self.guard_scale = 1.0
         self.cond = math.nan
         self._key: tuple | None = None
         self._switch: RateCommand | None = None  # a command in other coordinates, waiting
@@ -379,6 +383,16 @@ class ServoMove:
                                    WALL_SHARE * shrink * min(j_here, j_min))
                 if cap < sigma * norm:
                     sigma, limited = cap / norm, why
+            # the safety envelope's speed guard: a factor on the speed limits for a motion
+            # along the command's joint direction (``Tracker.guard``), like the generator's
+            # ``speed_scale``; below STOP_SCALE the rates brake to rest
+            if self.guard is not None:
+                dq = loc.G @ d
+                g = float(self.guard(self.q, dq)) if np.any(dq) else 1.0
+                self.guard_scale = g
+                cap = 0.0 if g < STOP_SCALE else g * v_here
+                if cap < sigma * norm:
+                    sigma, limited = cap / norm, "safety envelope"
         else:
             self._dir = None
         target = sigma * xi

@@ -3,7 +3,8 @@
 The front spawns the stream with ``StreamSettings`` and talks to it over one duplex pipe:
 
 * front -> stream: ``("call", id, op, kwargs)``; ops: ``take``, ``renew``, ``release``,
-  ``target``, ``elbow``, ``rate``, ``hold``, ``estop``, ``reset_estop``, ``stop``;
+  ``target``, ``elbow``, ``rate``, ``hold``, ``estop``, ``reset_estop``, ``stop``, ``scene``
+  (set the ground and keep-out zones; needs the lease), ``get_scene``;
 * stream -> front: ``("ready", info)`` once, ``("reply", id, outcome, status)`` for each
   call (the status right after it),
   ``("status", dict)`` at ``status_hz``, ``("fatal", message)`` if it cannot run.
@@ -40,6 +41,9 @@ class StreamSettings:
     ros2_domain_id: int = 0
     ros2_forward_topic: str = ""  # Float64MultiArray of the commanded joints per tick; "": none
     ros2_cache_dir: str = ""  # where the URDF and meshes go; "": $XDG_CACHE_HOME/hydroarm
+    envelope: bool = True  # check commands and guard the speed against a scene
+    scene: dict | None = None  # the initial scene (``Scene.to_dict()``); None: the floor only
+    envelope_margin: float = 0.05  # m, arm to ground and zones
 
 
 def endpoint_with_port(endpoint: str, port: int) -> str | None:
