@@ -85,11 +85,18 @@ def stack(request):
 
 @pytest.fixture
 def stick(stack):
+    stack.take_lease()
+    assert put_scene(stack, []).status_code == 200
     stack.reset()
     stack.rec.clear()
     st = Stick(stack)
     yield st
     st.close()
+
+
+def put_scene(stack, zones: list[dict]):
+    return stack.http.put("/api/scene", json={"ground_z": 0.0, "zones": zones},
+                          headers={"X-Hydroarm-Lease": stack.lease})
 
 
 def setpoints(stack, since_seq: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
@@ -365,3 +372,36 @@ def test_hrm7_elbow_rate_moves_the_elbow_with_the_tool_held(stack, stick):
     F = arm.fk(Q)
     assert np.abs(F[:, :3, 3] - T0[:3, 3]).max() < 1e-6
     assert rotation_angle(F[:, :3, :3], T0[:3, :3]).max() < 1e-6
+
+
+def test_a_twist_toward_a_keep_out_zone_slows_and_stops_outside_it(stack, stick):
+    """The safety envelope's speed guard applies to rate motion: straight up at a box above
+    the tool, the arm slows and stops with the clearance positive (the zone's margin kept)."""
+    arm = stack.arm
+    q0 = stack.dashboard.target_joints()
+    tool = arm.fk(q0)[:3, 3]
+    bottom = tool[2] + 0.15
+    zone = {"name": "beam", "box": {"center": [tool[0], tool[1], bottom + 0.15],
+                                    "size": [0.6, 0.6, 0.3]}}
+    assert put_scene(stack, [zone]).status_code == 200
+    start = last_seq(stack)
+    stick.hold(twist(stack, linear=[0.0, 0.0, 0.08]))
+
+    def stopped():
+        seq, Q, _, _ = setpoints(stack, start)
+        return len(seq) > 40 and still_for(stack, 40) and \
+            arm.fk(Q[-1])[2, 3] > tool[2] + 0.01
+    stack.wait(stopped, 60, "the arm to stop below the beam")
+    st = stack.state()
+    stick.release()
+    _, Q, X, _ = setpoints(stack, start)
+    inside_limits(stack, Q, X)
+    assert st["mode"] == "rate" and st["rate"]["limited_by"] == "safety envelope"
+    assert st["rate"]["guard_scale"] < 1e-3
+    c = st["clearance"]
+    assert c["body_b"] == "zone 'beam'" and c["distance"] > 0.0, c
+    assert c["distance"] >= 0.5 * c["margin"], c  # stopped about at the margin, not in it
+    top = arm.fk(Q)[:, 2, 3].max()
+    assert top < bottom  # the tool point never entered the box
+    wait_still(stack)
+    assert put_scene(stack, []).status_code == 200

@@ -464,6 +464,7 @@ class StreamNode:
         if move is not None:
             cond = move.cond
             out.update(scale=float(move.scale), limited_by=move.limited_by,
+                       guard_scale=float(move.guard_scale),
                        cond=float(cond) if math.isfinite(cond) else None,
                        braking=bool(move.stopping), reason=move.reason)
         return out
