@@ -1,4 +1,5 @@
-// The page around the 3D view: pushed state (server-sent events), the e-stop, the reset.
+// The page around the 3D view: pushed state (server-sent events), the e-stop, the reset, and
+// the rate inputs (gamepad and keyboard, hold-to-run; see rate.js below in this file).
 //
 // The 3D view is served from this page's own origin (/viser/tab/<tab>/, proxied by the
 // server), so the Space-bar e-stop works wherever the focus is, inside the view included.
@@ -63,6 +64,9 @@ function hookFrameKeys() {
   try {
     const w = $("viewer").contentWindow;
     w.addEventListener("keydown", onKey, true);
+    w.addEventListener("keydown", onRateKey, true);
+    w.addEventListener("keyup", onRateKey, true);
+    w.addEventListener("blur", releaseKeys);
   } catch (e) {
     console.warn("cannot watch keys inside the 3D view", e);
   }
@@ -126,6 +130,131 @@ function init() {
   $("estop").addEventListener("click", sendEstop);
   $("reset").addEventListener("click", reset);
   document.addEventListener("keydown", onKey, true);
+  document.addEventListener("keydown", onRateKey, true);
+  document.addEventListener("keyup", onRateKey, true);
+  window.addEventListener("blur", releaseKeys);
   listen();
+  startRate();
 }
+
+// -- rate control: fly the tool (hold-to-run) ---------------------------------------------------
+// While the enable is held (a shoulder button, or Shift) the page sends the Zenoh key's JSON
+// (command/twist) ~50 times a second to /api/console/tab/<tab>/rate/twist; the console adds this
+// tab's lease. Released: one enable=false, then nothing (the server's dead-man stops the arm
+// anyway if messages stop). Speeds: stick deflection x the rate panel's full scale x its speed
+// share (the settings come back with every reply).
+const RATE_PERIOD_MS = 20;
+const DEADZONE = 0.12;
+const KEYS = {  // e.code -> [component, sign]; components 0-2 linear, 3-5 angular, 6 elbow
+  KeyW: [0, 1], KeyS: [0, -1], KeyA: [1, 1], KeyD: [1, -1], KeyR: [2, 1], KeyF: [2, -1],
+  KeyQ: [5, 1], KeyE: [5, -1], KeyT: [6, 1], KeyG: [6, -1],
+};
+const held = new Set();
+const rate = {settings: null, seq: 0, running: false, inFlight: 0, sent: 0, refused: null};
+
+function isTyping(e) {
+  const t = e.target;
+  return t && (t.tagName === "INPUT" || t.tagName === "TEXTAREA" || t.isContentEditable);
+}
+
+function onRateKey(e) {
+  const rateKey = e.code === "ShiftLeft" || e.code === "ShiftRight" || e.code in KEYS;
+  if (!rateKey) return;
+  if (e.type === "keyup") { held.delete(e.code); return; }
+  if (isTyping(e)) return;  // typing into a box never drives the arm
+  held.add(e.code);
+  if (e.code in KEYS && e.shiftKey) e.preventDefault();  // not viser's shortcuts
+}
+
+function releaseKeys() { held.clear(); }
+
+function dead(v) { return Math.abs(v) < DEADZONE ? 0 : v; }
+
+function gamepad() {
+  // The first pad in the standard mapping (or any pad): its axes and buttons.
+  const pads = navigator.getGamepads ? Array.from(navigator.getGamepads()) : [];
+  return pads.find((p) => p && p.connected && p.mapping === "standard") ||
+         pads.find((p) => p && p.connected) || null;
+}
+
+function readInputs() {
+  // [enable, unit command (7): vx vy vz wx wy wz elbow]
+  const u = [0, 0, 0, 0, 0, 0, 0];
+  let enable = held.has("ShiftLeft") || held.has("ShiftRight");
+  if (enable) {
+    for (const code of held) {
+      if (code in KEYS) { const [k, s] = KEYS[code]; u[k] += s; }
+    }
+  }
+  const pad = gamepad();
+  if (pad) {
+    const b = (i) => pad.buttons[i] || {pressed: false, value: 0};
+    const a = (i) => dead(pad.axes[i] || 0);
+    if (b(4).pressed || b(5).pressed) {
+      enable = true;
+      u[0] += -a(1);  // left stick up: +x
+      u[1] += -a(0);  // left stick right: -y
+      u[2] += -a(3);  // right stick up: +z
+      u[5] += -a(2);  // right stick right: yaw clockwise (-z rotation)
+      u[6] += b(7).value - b(6).value;  // right trigger: elbow up; left: down
+    }
+  }
+  return [enable, u.map((v) => Math.max(-1, Math.min(1, v)))];
+}
+
+function twistOf(u, enable) {
+  const s = rate.settings || {max_linear: 0.05, max_angular: 0.1, max_elbow: 0.02,
+                              frame: "base", elbow: null, redundant: false};
+  const msg = {schema: 1, seq: ++rate.seq, stamp_ns: Date.now() * 1e6, enable,
+               frame: s.frame || "base",
+               linear: [u[0] * s.max_linear, u[1] * s.max_linear, u[2] * s.max_linear],
+               angular: [u[3] * s.max_angular, u[4] * s.max_angular, u[5] * s.max_angular]};
+  if (s.redundant) {
+    msg.elbow = s.elbow || "hold";
+    msg.elbow_rate = msg.elbow === "hold" ? u[6] * s.max_elbow : 0;
+  }
+  return msg;
+}
+
+async function sendRate(msg) {
+  rate.inFlight += 1;
+  rate.sent += 1;
+  try {
+    const r = await postJson(`/api/console/tab/${tab}/rate/twist`, msg);
+    if (r.data && r.data.settings) rate.settings = r.data.settings;
+    rate.refused = r.ok ? null : ((r.data && r.data.reason) || `HTTP ${r.status}`);
+  } catch (e) {
+    rate.refused = e.message || String(e);
+  } finally {
+    rate.inFlight -= 1;
+  }
+}
+
+function showStick(enable) {
+  const el = $("stick");
+  if (!el) return;
+  if (rate.refused && enable) pill(el, "stick refused: " + rate.refused, false);
+  else pill(el, enable ? "stick RUN" : "stick idle", enable ? true : undefined);
+}
+
+function rateTick() {
+  const [enable, u] = readInputs();
+  if (enable) {
+    if (rate.inFlight < 3) sendRate(twistOf(u, true));  // (a slow reply must not pile up)
+    rate.running = true;
+  } else if (rate.running) {
+    rate.running = false;
+    sendRate(twistOf([0, 0, 0, 0, 0, 0, 0], false));  // released: stop now
+  }
+  showStick(enable);
+}
+
+async function startRate() {
+  try {
+    const r = await fetch("/api/console/rate", {credentials: "same-origin"});
+    if (r.ok) rate.settings = await r.json();
+  } catch (e) { /* the first reply brings them */ }
+  setInterval(rateTick, RATE_PERIOD_MS);
+}
+window.hydroarmRate = rate;  // for tests and the curious: what the stick sent
 init();

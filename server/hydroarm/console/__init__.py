@@ -35,6 +35,7 @@ from ..kinematics.rotations import quat_to_matrix
 from .controls import DEG, Controls
 from .operator import Operators
 from .page import PROXY_HEADER, TAB_HEADER, mount_page, package_dir
+from .rate import RatePanel
 from .scene import ArmScene
 from .zones import ZonePanel
 
@@ -144,6 +145,7 @@ class Console:
         q0 = self.dashboard.target_joints()
         self.scene = ArmScene(self.server, self.arm, q0, meshes)
         self.controls = c = Controls(self.server, self.arm, q0)
+        self.rate_panel = RatePanel(self.server, self.arm)
         self.zones = ZonePanel(self, meshes) if self.dashboard.envelope is not None else None
         self.scene.gizmo.on_update(self._on_gizmo)
         c.estop_button.on_click(self._on_estop)
@@ -237,6 +239,19 @@ class Console:
         self._later(self._after_command, out.message if out.accepted else
                     f"Refused: {out.message}")
         return out
+
+    def rate(self, tab: str, kind: str, body: dict) -> tuple[Outcome, dict]:
+        """A rate command from the page of ``tab`` (any thread): to the stream with the tab's
+        lease if it is the operator (else refused there, like any client without it), down
+        the same path as the Zenoh key. Returns the outcome and the panel's settings (what
+        the page scales its sticks by)."""
+        out = self.dashboard.rate(kind, body, self.operators.lease_of(tab),
+                                  f"console {tab[:8]} page")
+        return out, self.rate_settings()
+
+    def rate_settings(self) -> dict:
+        panel = getattr(self, "rate_panel", None)
+        return panel.settings() if panel is not None else {}
 
     def _after_command(self, message: str) -> None:
         self.controls.say(message)
@@ -445,6 +460,7 @@ class Console:
         if self.zones is not None:
             self.zones.frame(st, q_cmd)
         self.controls.show_actuators(x_cmd)
+        self.rate_panel.show(st.get("rate"), q_cmd, sp["joints"]["velocity"])
         self._refresh_notes()
         if charts:
             self._charts_t = t

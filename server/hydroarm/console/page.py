@@ -17,6 +17,7 @@ import os
 import re
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import websockets
 from fastapi import FastAPI, Request, WebSocket, WebSocketDisconnect
@@ -96,6 +97,25 @@ def mount_page(app: FastAPI, console) -> None:
                 "accepted": False, "code": out.code.value, "reason": out.message,
                 "holder": out.holder})
         return {"accepted": True, "code": out.code.value, "reason": out.message}
+
+    @app.post("/api/console/tab/{tab}/rate/{kind}", tags=["console"])
+    def tab_rate(tab: str, kind: str, body: dict[str, Any]):
+        """The page's stick and keys for its own tab: the JSON of the Zenoh key
+        ``command/<kind>`` (``twist`` or ``joint_rates``), sent ~50 times a second while the
+        enable is held; the console adds the tab's lease. The reply carries the rate panel's
+        settings (speed, frame, elbow mode) the page scales its inputs by."""
+        if not TAB_RE.match(tab) or kind not in ("twist", "joint_rates"):
+            return JSONResponse({"detail": "unknown tab or rate kind"}, status_code=404)
+        out, settings = console.rate(tab, kind, body)
+        content = {"accepted": out.accepted, "code": out.code.value,
+                   "reason": None if out.accepted else out.message, "holder": out.holder,
+                   "settings": settings}
+        return JSONResponse(content, status_code=200 if out.accepted else 409)
+
+    @app.get("/api/console/rate", tags=["console"])
+    def rate_settings() -> dict:
+        """The rate panel's settings: speed share, frame, elbow mode, full-scale speeds."""
+        return console.rate_settings()
 
     @app.get("/viser/tab/{tab}/", include_in_schema=False)
     def viser_page(tab: str):
