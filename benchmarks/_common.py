@@ -101,6 +101,17 @@ def stats(values: Sequence[float] | np.ndarray) -> dict[str, float | int | None]
             "max": float(a.max()) if a.size else None}
 
 
+def time_each(fn, n: int) -> np.ndarray:
+    """Call fn() n times; the wall time of each call (s), perf_counter around it only."""
+    out = np.empty(n)
+    clock = time.perf_counter
+    for i in range(n):
+        t = clock()
+        fn()
+        out[i] = clock() - t
+    return out
+
+
 def fmt(x: float | None, spec: str = ".3f") -> str:
     """A number for a table cell; '-' for a missing one."""
     return "-" if x is None else format(x, spec)
