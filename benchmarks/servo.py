@@ -11,6 +11,9 @@ every 20 ticks (a 50 Hz stick), a direction per block from a fixed set. The numb
 times of ``step()`` alone: medians, p90 and p99 in microseconds, and the ratio of the medians.
 
 Also reported, because they decide whether 1 kHz fits: the share of servo ticks over 1 ms.
+And what the singularity thresholds (``motion.servo.SINGULARITY``) mean on these arms: the
+share of random in-limit configurations whose watched Jacobian's condition number is past
+``slow`` and past ``stop``, with MoveIt Servo's defaults (17, 30) as the peer.
 
 Run from the repository root::
 
@@ -30,6 +33,7 @@ import numpy as np
 from _common import fmt, loadavg, machine, print_machine, stats, time_each
 from hydroarm import load_robot
 from hydroarm.motion import RateCommand, Tracker
+from hydroarm.motion.servo import DEFAULT_SINGULARITY, SINGULARITY, elbow_gradient
 
 RATE_HZ = 1000.0
 RESEND_TICKS = 20  # a 50 Hz stick at 1 kHz
@@ -78,6 +82,38 @@ def run(arm_id: str, seconds: float, block: int) -> dict:
             "tracking_over_1ms": float(np.mean(t > 1000.0))}
 
 
+def in_limit_configs(arm, n: int, seed: int = 1) -> np.ndarray:
+    """n configurations uniform in the joint box and inside every actuator stroke."""
+    rng = np.random.default_rng(seed)
+    lo, hi = arm.joint_limits.T
+    out = np.empty((0, arm.dof))
+    while len(out) < n:
+        q = rng.uniform(lo, hi, (2 * n, arm.dof))
+        out = np.vstack([out, q[arm.within_limits(q)]])
+    return out[:n]
+
+
+def conditioning(arm_id: str, n: int) -> list[dict]:
+    """Share of the workspace past each threshold, per watched Jacobian."""
+    arm = load_robot(arm_id)
+    Q = in_limit_configs(arm, n)
+    J = arm.jacobian(Q)
+    rows = [("J", np.linalg.cond(J))]
+    if arm.redundant:  # the held elbow: J with the z4 row
+        Jz = np.concatenate([J, np.stack([elbow_gradient(arm, q) for q in Q])[:, None]], axis=1)
+        rows.append(("J+z4", np.linalg.cond(Jz)))
+    out = []
+    for name, c in rows:
+        th = SINGULARITY.get((arm_id, name), DEFAULT_SINGULARITY)
+        out.append({"arm": arm_id, "jacobian": name, "n": n, "slow": th.slow, "stop": th.stop,
+                    "p50": float(np.median(c)), "p90": float(np.percentile(c, 90)),
+                    "past_slow": float(np.mean(c > th.slow)),
+                    "past_stop": float(np.mean(c > th.stop)),
+                    "past_moveit_slow": float(np.mean(c > DEFAULT_SINGULARITY.slow)),
+                    "past_moveit_stop": float(np.mean(c > DEFAULT_SINGULARITY.stop))})
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="a few seconds")
@@ -100,9 +136,18 @@ def main(argv=None) -> int:
                   f"{fmt(st['p90'], '.0f'):>8} {fmt(st['p99'], '.0f'):>8} "
                   f"{100 * r[over]:5.1f}%")
         print(f"{r['arm']:6} servo / tracking median: {r['ratio_p50']:.2f}x")
+    cond = [r for a in ("hydm6", "hrm7") for r in conditioning(a, 500 if args.quick else 3000)]
+    print("\nsingularity thresholds: share of random in-limit configurations past them "
+          f"(MoveIt Servo's {DEFAULT_SINGULARITY.slow:g}/{DEFAULT_SINGULARITY.stop:g} as the peer)")
+    print(f"{'arm':6} {'jacobian':8} {'cond p50':>8} {'p90':>7} {'slow':>5} {'stop':>5} "
+          f"{'>slow':>6} {'>stop':>6} {'>17':>6} {'>30':>6}")
+    for r in cond:
+        print(f"{r['arm']:6} {r['jacobian']:8} {r['p50']:8.1f} {r['p90']:7.1f} {r['slow']:5.0f} "
+              f"{r['stop']:5.0f} {100 * r['past_slow']:5.1f}% {100 * r['past_stop']:5.1f}% "
+              f"{100 * r['past_moveit_slow']:5.1f}% {100 * r['past_moveit_stop']:5.1f}%")
     print(f"\nload average at end (1/5/15 min): {loadavg()}")
     if args.json:
-        print(json.dumps({"machine": info, "results": results}))
+        print(json.dumps({"machine": info, "results": results, "conditioning": cond}))
     return 0
 
 

@@ -250,7 +250,8 @@ class Robot:
         return selection.branch_of(self, q)
 
     def solve_near(self, T: np.ndarray, q_ref: np.ndarray, elbow: float | None = None,
-                   merge_tolerance: float = selection.MERGE_TOLERANCE) -> Choice:
+                   merge_tolerance: float = selection.MERGE_TOLERANCE,
+                   ref_branch: int | None = None) -> Choice:
         """The solution for T nearest to q_ref that needs no branch change.
 
         The nearest solution is taken if it is on q_ref's branch or within ``merge_tolerance``
@@ -260,9 +261,10 @@ class Robot:
 
         For the redundant arm, ``elbow`` holds the elbow height z4; None lets it float: the
         feasible z4 whose solution is nearest to q_ref (least joint motion) over the pose's
-        whole self-motion. The policy lives in ``hydroarm.selection``.
+        whole self-motion. The policy lives in ``hydroarm.selection``. ``ref_branch``: q_ref's
+        branch when the caller knows it (the last ``Choice.branch`` of a path it follows).
         """
-        return selection.solve_near(self, T, q_ref, elbow, merge_tolerance)
+        return selection.solve_near(self, T, q_ref, elbow, merge_tolerance, ref_branch)
 
     # -- redundancy: the elbow height of the 7-DOF arm -------------------------------------
     def elbow(self, q: np.ndarray) -> np.ndarray | float:

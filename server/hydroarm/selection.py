@@ -115,18 +115,22 @@ def pick(arm: Robot, sols: np.ndarray, branches: np.ndarray, q_ref: np.ndarray,
 
 
 def solve_near(arm: Robot, T: np.ndarray, q_ref: np.ndarray, elbow: float | None = None,
-               merge_tolerance: float = MERGE_TOLERANCE) -> Choice:
+               merge_tolerance: float = MERGE_TOLERANCE, ref_branch: int | None = None) -> Choice:
     """The solution for T nearest to q_ref that needs no branch change (see ``pick``).
 
     For the redundant arm ``elbow`` holds the elbow height z4; None lets it float to the z4
-    whose feasible solution on an allowed branch is nearest q_ref.
+    whose feasible solution on an allowed branch is nearest q_ref. ``ref_branch``: q_ref's
+    branch if the caller knows it (a path following its own last ``Choice.branch``: the
+    branch of q_ref costs a full IK otherwise).
     """
     q_ref = arm._joints(q_ref)
     if arm.redundant and elbow is None:
         return _solve_near_floating(arm, T, q_ref, merge_tolerance)
     T07 = arm._flange_pose_single(T)
     sols = arm._solve_single(T07, arm._elbow_value(elbow))
-    return _pick(arm, sols, q_ref.tolist(), _reference_branch(arm, q_ref), merge_tolerance)
+    if ref_branch is None:
+        ref_branch = _reference_branch(arm, q_ref)
+    return _pick(arm, sols, q_ref.tolist(), ref_branch, merge_tolerance)
 
 
 def _solve_near_floating(arm: Robot, T: np.ndarray, q_ref: np.ndarray,

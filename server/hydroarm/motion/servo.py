@@ -272,6 +272,8 @@ class ServoMove:
         self._key: tuple | None = None
         self._switch: RateCommand | None = None  # a command in other coordinates, waiting
         self._null_prev: np.ndarray | None = None
+        self._branch: int | None = None  # the IK branch of self.q, once a step has chosen it
+        self._chosen_branch: int | None = None
         self._odometer = 0.0  # path length travelled (rate units), for the look-ahead
         self._brake_length = 0.0  # how far the last stop check's brake went
         self._dir: np.ndarray | None = None  # the command's direction (unit) this tick
@@ -907,17 +909,21 @@ class ServoMove:
         if arm.redundant and elbow == FLOAT_ELBOW:
             return self._newton(self.q + loc.G @ delta, T, loc.pinv), T, None
         z4 = self.z4 + float(delta[6]) if arm.redundant else None
-        choice = arm.solve_near(T, self.q, z4)
+        # (the branch of self.q is the one the last step chose: no IK to find it again)
+        choice = arm.solve_near(T, self.q, z4, ref_branch=self._branch)
         if not choice.ok:
             return None, choice.reason, None
+        self._chosen_branch = choice.branch
         return choice.joints, T, z4
 
     def _advance(self, delta: np.ndarray, loc: _Local) -> np.ndarray:
         """Integrate the increment: the next reference pose and its configuration."""
         arm = self.arm
+        self._chosen_branch = None
         q, T, z4 = self._configuration(delta, loc)
         if q is None:
             raise ValueError(f"rate path: {T}")
+        self._branch = self._chosen_branch  # None (recomputed) for paths without IK
         if T is None:
             T = arm.fk(q)
         if z4 is None and arm.redundant:
