@@ -10,9 +10,10 @@ Roles:
 * ``publisher``: a bare Python Zenoh publisher of hydroarm's two setpoint payloads per tick
   (copied from the serve it runs beside, made into templates; the same QoS and tick schedule
   as ``hydroarm.stream.node``; no motion computed).
-  ``sched: "stream"`` gives it the stream process's treatment (``hydroarm.stream.process
-  .apply_scheduling``: the last CPU, SCHED_FIFO 50 if permitted, 1 ns timer slack; plus the
-  node's switch interval and ``gc.freeze``); ``"default"`` gives it none of it.
+  ``sched: "stream"`` gives it the stream process's treatment (``hydroarm.stream.process``
+  ``pin_and_tighten`` and ``raise_priority``: the last CPU, SCHED_FIFO 50 if permitted, 1 ns
+  timer slack; plus the node's switch interval and ``gc.freeze``); ``"default"``
+  gives it none of it.
 * ``subscriber``: the controller's stand-in; with ``fifo`` the same treatment on the *first*
   CPU (away from the publisher's: a real controller is another machine); records the arrival,
   ``seq``, ``stamp_ns`` and ``mode`` of every message.
@@ -64,13 +65,17 @@ def first_cpu() -> int | None:
     return cpus[0] if len(cpus) >= 2 else None
 
 
-def stream_treatment(cpu: int | None) -> str:
-    """hydroarm's own scheduling code for the stream process, applied to this one."""
-    from hydroarm.stream.process import apply_scheduling  # stdlib only: numpy not yet loaded
+def stream_treatment(cpu: int | None):
+    """hydroarm's own scheduling code for the stream process, applied to this one in its two
+    steps as the stream does: the CPU and timer slack now (before the imports), and the
+    returned ``raise_priority()`` just before Zenoh opens; it says what took."""
+    # stdlib only: numpy is not loaded yet
+    from hydroarm.stream.process import pin_and_tighten, raise_priority
     from hydroarm.stream.protocol import StreamSettings
 
-    return apply_scheduling(StreamSettings(robot="-", zenoh_config_json="{}", cpu=cpu,
-                                           scheduling="auto"))
+    settings = StreamSettings(robot="-", zenoh_config_json="{}", cpu=cpu, scheduling="auto")
+    pinned = pin_and_tighten(settings)
+    return lambda: ", ".join(pinned + raise_priority(settings))
 
 
 def _sleep_until(t: float) -> None:
@@ -89,7 +94,7 @@ def _zenoh_config(connect: list[str], listen: list[str]):
 # -- publisher ---------------------------------------------------------------------------------
 def publisher(a: dict) -> None:
     treated = a["sched"] == "stream"
-    scheduling = stream_treatment(last_cpu()) if treated else "default scheduling"
+    prioritize = stream_treatment(last_cpu()) if treated else (lambda: "default scheduling")
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     import re
     import threading
@@ -98,6 +103,7 @@ def publisher(a: dict) -> None:
 
     from hydroarm import bus
 
+    scheduling = prioritize()
     session = zenoh.open(_zenoh_config(a["connect"], ["tcp/127.0.0.1:0"]))
     # hydroarm's own two messages, as its stream sends them now, made into templates: the same
     # bytes each tick with seq and stamp_ns put in (what the stream does at its deadline).
@@ -159,11 +165,12 @@ def publisher(a: dict) -> None:
 
 # -- subscriber --------------------------------------------------------------------------------
 def subscriber(a: dict) -> None:
-    scheduling = stream_treatment(first_cpu()) if a["fifo"] else "default scheduling"
+    prioritize = stream_treatment(first_cpu()) if a["fifo"] else (lambda: "default scheduling")
     import re
 
     import zenoh
 
+    scheduling = prioritize()
     session = zenoh.open(_zenoh_config(a["connect"], []))
     rows: dict[str, list] = {name: [] for name in a["keys"]}
     clock = time.perf_counter_ns

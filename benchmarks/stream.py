@@ -19,8 +19,8 @@ Per rate (default 100 and 1000 Hz) three measurements, one after the other in on
    priority, so that the bare publisher has that CPU as hydroarm's stream had it. The
    publisher (``_roles.publisher``: hydroarm's two payloads copied from that serve, its QoS,
    its tick schedule, no motion computed) runs with the stream's scheduling code
-   (``hydroarm.stream.process.apply_scheduling``: the last CPU, SCHED_FIFO 50, 1 ns timer
-   slack, plain sleeps) on ``hydroarm-bench/baseline/...``.
+   (``hydroarm.stream.process`` ``pin_and_tighten`` and ``raise_priority``: the last CPU,
+   SCHED_FIFO 50, 1 ns timer slack, plain sleeps) on ``hydroarm-bench/baseline/...``.
 3. **bare publisher, default scheduling**: the same, right after, on the same serve and load.
 
 The publishers are not run concurrently: two SCHED_FIFO publishers on one CPU delay each
