@@ -20,7 +20,7 @@ from hydroarm.kinematics.rotations import rotation_angle
 RATE_HZ = 200.0
 #: The dead-man of these stacks (the default, 0.1 s, is tested in test_servo.py): a loaded
 #: CI machine may delay a 50 Hz publisher by tens of ms, which must not brake a speed check.
-TIMEOUT_S = 0.25
+TIMEOUT_S = 0.5
 
 
 class Stick:
@@ -176,8 +176,11 @@ def test_constant_twist_moves_the_tool_along_it_then_the_dead_man_stops_it(stack
     d = Pw[-1] - Pw[0]
     angle = np.degrees(np.arccos(min(1.0, d @ v / np.linalg.norm(d) / np.linalg.norm(v))))
     assert angle < 2.0, angle
-    rw = ratio[window[1:]]
-    assert np.all(np.abs(rw - 1) < 0.05), (rw.min(), rw.max())
+    # per tick (where the stream skipped ticks under load, or the recorder lost one, the step
+    # is not one tick: those are left out)
+    one = window[1:] & (np.diff(seq) == 1)
+    rw = ratio[one]
+    assert one.sum() > 0.5 * RATE_HZ and np.all(np.abs(rw - 1) < 0.05), (rw.min(), rw.max())
     assert rotation_angle(F[:, :3, :3], T0[:3, :3]).max() < 1e-6  # orientation held
     # the dead-man: full speed until the timeout after the last message, then a jerk-limited
     # stop (no jump: the acceleration checks above cover the brake too), at rest soon
@@ -188,8 +191,9 @@ def test_constant_twist_moves_the_tool_along_it_then_the_dead_man_stops_it(stack
     t_rest = (stamp[seq[i_rest]] - released_ns) * 1e-9
     assert 0.5 * TIMEOUT_S < t_rest < TIMEOUT_S + 3.0, t_rest
     early = [i for i in after if stamp[seq[i]] < released_ns + 0.8 * TIMEOUT_S * 1e9]
-    if len(early) > 2:  # still at speed within the timeout (unless the stream lagged)
-        sp_early = np.linalg.norm(P[early[-1]] - P[early[-2]]) * RATE_HZ
+    pairs = [i for i in early[1:] if i - 1 in early and seq[i] - seq[i - 1] == 1]
+    if pairs:  # still at speed within the timeout (unless the stream lagged)
+        sp_early = np.linalg.norm(P[pairs[-1]] - P[pairs[-1] - 1]) * RATE_HZ
         assert sp_early > 0.9 * np.linalg.norm(v)
     assert "rate" in modes
     ev = stack.dashboard.events.recent(50)
@@ -246,9 +250,9 @@ def test_enable_false_and_estop_stop_a_moving_arm(stack, stick):
     stack.wait(lambda: stack.state()["mode"] == "rate", 10, "rate mode")
     time.sleep(0.5)
     start = last_seq(stack)
+    stick.msg = twist(stack, linear=[0.0, 0.03, 0.02], enable=False)  # no gap: the dead-man
+    wait_still(stack)                                                  # must not come first
     stick.release()
-    stick.send(twist(stack, linear=[0.0, 0.03, 0.02], enable=False))
-    wait_still(stack)
     seq, Q, X, _ = setpoints(stack, start)
     inside_limits(stack, Q, X)
     assert np.abs(Q[-1] - Q[0]).max() > 0  # it braked, it did not freeze
