@@ -377,3 +377,27 @@ def test_commander_estop_and_takeover_end_the_rate_motion(hydm6):
     _, outs, t = drive(c, tr, twist, 1.5, t)
     assert all(o.code.value == "stale_lease" for o in outs)
     assert tr.mode == HOLD and np.abs(tr.step().actuator_velocity).max() == 0.0
+
+
+def test_the_shipped_schemas_describe_what_the_encoders_send_and_the_parser_takes(hrm7, hydm6):
+    import json
+
+    import jsonschema
+
+    from hydroarm import bus
+    from hydroarm.command.rate import RateError, parse
+
+    twist = json.loads(bus.encode_twist(lease="x", linear=(0.1, 0, 0), elbow_rate=0.01,
+                                        elbow="hold", source="pad"))
+    rates = json.loads(bus.encode_joint_rates(lease="x", velocity=[0.1] * 7, enable=False))
+    jsonschema.Draft202012Validator(bus.schema("command_twist")).validate(twist)
+    jsonschema.Draft202012Validator(bus.schema("command_joint_rates")).validate(rates)
+    assert parse("twist", twist, 7, True)[1].linear == (0.1, 0.0, 0.0)
+    assert parse("joint_rates", rates, 7, True)[0] is False
+    with pytest.raises(RateError):
+        parse("twist", twist, 6, False)  # an elbow rate for an arm without an elbow
+    for bad in ({**twist, "enable": 1}, {**twist, "seq": 1.5}, {**twist, "schema": 2},
+                {**twist, "linear": [True, 0, 0]}, {**rates, "velocity": [0.1] * 6}):
+        kind = "joint_rates" if "velocity" in bad else "twist"
+        with pytest.raises(RateError):
+            parse(kind, bad, 7, True)
