@@ -29,6 +29,11 @@ from .robot import Robot
 
 log = logging.getLogger("hydroarm.sim")
 
+#: The joint velocities are solved from the actuator speeds with the Jacobian at q; at rest the
+#: arm only creeps (leakage), so one Jacobian serves until a joint moved this far (rad): a
+#: relative error in the reported velocity of about this size, none in the positions.
+JACOBIAN_REUSE_RAD = 1e-4
+
 
 @dataclass(frozen=True)
 class SimSettings:
@@ -185,6 +190,7 @@ class SimulatedController:
         dt = 1.0 / self.settings.rate_hz
         next_t = time.monotonic()
         arm = self.arm
+        q_jac = jac = None  # the actuator Jacobian, reused while the joints stay near q_jac
         while not self._stop.is_set():
             now = time.monotonic()
             with self._lock:
@@ -197,7 +203,9 @@ class SimulatedController:
                 self._limits, self._leak)
             q = arm.joints_from_actuators(self._x)
             ok = np.all(np.isfinite(q))
-            qd = np.linalg.solve(arm.actuator_jacobian(q), self._xd) if ok else np.zeros_like(q)
+            if ok and (q_jac is None or np.abs(q - q_jac).max() > JACOBIAN_REUSE_RAD):
+                q_jac, jac = q, arm.actuator_jacobian(q)  # ~0.8 ms: most of an idle tick
+            qd = np.linalg.solve(jac, self._xd) if ok else np.zeros_like(q)
             self._seq += 1
             mode = "estop" if estop else ("holding" if stale else "following")
             try:
