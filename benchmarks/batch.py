@@ -60,13 +60,8 @@ class PeakRss:
 
 
 def poses(arm, n: int, seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    lo, hi = arm.joint_limits.T
-    out = np.empty((0, arm.dof))
-    while len(out) < n:
-        q = rng.uniform(lo, hi, (2 * n, arm.dof))
-        out = np.vstack([out, q[arm.within_limits(q)]])
-    return out[:n], arm.fk(out[:n])
+    q = arm.random_configurations(n, seed)
+    return q, arm.fk(q)
 
 
 def run_one(server: Server, arm, n: int, with_elbows: bool) -> dict:

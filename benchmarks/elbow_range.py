@@ -178,13 +178,7 @@ class Sampled:
 # -- measuring ------------------------------------------------------------------------------
 def configurations(arm: Robot, n: int, seed: int) -> np.ndarray:
     """n configurations uniformly inside the joint box and every stroke."""
-    rng = np.random.default_rng(seed)
-    lo, hi = arm.joint_limits.T
-    out = np.empty((0, arm.dof))
-    while len(out) < n:
-        q = rng.uniform(lo, hi, (2 * n, arm.dof))
-        out = np.vstack([out, q[arm.within_limits(q)]])
-    return out[:n]
+    return arm.random_configurations(n, seed)
 
 
 def per_call(fn: Callable[[int], Any], n: int, repeats: int = 1) -> np.ndarray:

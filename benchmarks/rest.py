@@ -98,12 +98,7 @@ class Poses:
 
 
 def sample_poses(arm: Robot, n: int, rng: np.random.Generator) -> Poses:
-    lo, hi = arm.joint_limits.T
-    Q = np.empty((0, arm.dof))
-    while len(Q) < n:
-        q = rng.uniform(lo, hi, (2 * n, arm.dof))
-        Q = np.vstack([Q, q[arm.within_limits(q)]])
-    Q = Q[:n]
+    Q = arm.random_configurations(n, rng)
     T = np.array([arm.fk(q) for q in Q])
     return Poses(Q, T, np.asarray(arm.elbow(Q), dtype=float))
 

@@ -47,13 +47,7 @@ def browser():
 
 def random_configs(arm: Robot, n: int, seed: int = 0) -> np.ndarray:
     """n configurations uniformly inside the joint box and every actuator stroke."""
-    rng = np.random.default_rng(seed)
-    lo, hi = arm.joint_limits.T
-    out = np.empty((0, arm.dof))
-    while len(out) < n:
-        q = rng.uniform(lo, hi, (2 * n, arm.dof))
-        out = np.vstack([out, q[arm.within_limits(q)]])
-    return out[:n]
+    return arm.random_configurations(n, seed)
 
 
 # -- a running stack: service + simulator + REST app + a Zenoh subscriber, all on loopback -----

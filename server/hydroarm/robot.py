@@ -119,6 +119,18 @@ class Robot:
             ok &= np.all((x >= -STROKE_SLACK) & (x <= wrist.limits[:, 1] + STROKE_SLACK), -1)
         return ok
 
+    def random_configurations(self, n: int, rng: np.random.Generator | int = 0) -> np.ndarray:
+        """(n, dof) configurations drawn uniformly inside the joint box (continuous joints:
+        their declared turn) and every actuator stroke, by rejection; ``rng`` a generator or a
+        seed. For tests, benchmarks and scripts that want valid configurations to try."""
+        rng = np.random.default_rng(rng)
+        lo, hi = self.joint_limits.T
+        out = np.empty((0, self.dof))
+        while len(out) < n:
+            q = rng.uniform(lo, hi, (2 * max(n, 1), self.dof))
+            out = np.vstack([out, q[self.within_limits(q)]])
+        return out[:n]
+
     # -- inverse kinematics ------------------------------------------------------------------
     def _flange_poses(self, T: np.ndarray) -> np.ndarray:
         """Validated base-to-flange poses (N, 4, 4): the tool taken off."""
