@@ -82,21 +82,10 @@ def run(arm_id: str, seconds: float, block: int) -> dict:
             "tracking_over_1ms": float(np.mean(t > 1000.0))}
 
 
-def in_limit_configs(arm, n: int, seed: int = 1) -> np.ndarray:
-    """n configurations uniform in the joint box and inside every actuator stroke."""
-    rng = np.random.default_rng(seed)
-    lo, hi = arm.joint_limits.T
-    out = np.empty((0, arm.dof))
-    while len(out) < n:
-        q = rng.uniform(lo, hi, (2 * n, arm.dof))
-        out = np.vstack([out, q[arm.within_limits(q)]])
-    return out[:n]
-
-
 def conditioning(arm_id: str, n: int) -> list[dict]:
     """Share of the workspace past each threshold, per watched Jacobian."""
     arm = load_robot(arm_id)
-    Q = in_limit_configs(arm, n)
+    Q = arm.random_configurations(n, 1)  # uniform in the joint box, inside every stroke
     J = arm.jacobian(Q)
     rows = [("J", np.linalg.cond(J))]
     if arm.redundant:  # the held elbow: J with the z4 row
