@@ -167,10 +167,12 @@ def test_a_watching_tab_cannot_fly_the_arm(browser, stack):
         pg.goto(f"{stack.url}/?token={TOKEN}")
         pg.frame_locator("#viewer").get_by_role("button", name="Take control").wait_for(
             timeout=30_000)
+        pg.evaluate("() => { document.getElementById('viewer').style.display = 'none'; }")
+        wait_responsive(pg)  # (software WebGL: see the page fixture)
         stack.wait(lambda: stack.rec.snapshot()[0], 10, "setpoints")
         start = last_seq(stack)
         pg.evaluate("() => { __pad.axes[1] = -1.0; __pad.buttons[4].pressed = true; }")
-        pg.get_by_text("stick refused").wait_for(timeout=10_000)
+        pg.get_by_text("stick refused").wait_for(timeout=30_000)
         time.sleep(0.5)
         Q, _, _ = tool_positions(stack, start)
         assert len(Q) > 20 and np.abs(Q - Q[0]).max() == 0.0
