@@ -150,7 +150,8 @@ const KEYS = {  // e.code -> [component, sign]; components 0-2 linear, 3-5 angul
   KeyQ: [5, 1], KeyE: [5, -1], KeyT: [6, 1], KeyG: [6, -1],
 };
 const held = new Set();
-const rate = {settings: null, seq: 0, running: false, inFlight: 0, sent: 0, refused: null};
+const rate = {settings: null, seq: 0, running: false, inFlight: 0, sent: 0, refused: null,
+              shown: null};
 
 function isTyping(e) {
   const t = e.target;
@@ -231,10 +232,14 @@ async function sendRate(msg) {
 }
 
 function showStick(enable) {
+  // only when it changes: this runs 50 times a second, and the page's thread is shared with
+  // the 3D view
+  const text = rate.refused && enable ? "stick refused: " + rate.refused
+                                      : (enable ? "stick RUN" : "stick idle");
+  if (text === rate.shown) return;
+  rate.shown = text;
   const el = $("stick");
-  if (!el) return;
-  if (rate.refused && enable) pill(el, "stick refused: " + rate.refused, false);
-  else pill(el, enable ? "stick RUN" : "stick idle", enable ? true : undefined);
+  if (el) pill(el, text, rate.refused && enable ? false : (enable ? true : undefined));
 }
 
 function rateTick() {
