@@ -211,8 +211,12 @@ class Stack:
         self.sim.kill()
         self.sim = None
 
-    def at_rest(self, tol: float = 1e-9) -> bool:
-        """The last setpoint is at rest (``at_target``) on the dashboard's current target."""
+    def at_rest(self, tol: float = 1e-7) -> bool:
+        """The last setpoint is at rest (``at_target``) on the dashboard's current target.
+
+        ``tol`` in rad: the generator arrives exactly in actuator space, and the joints it
+        reports come back through the hrm7 wrist linkage's iterative inverse, which leaves a
+        few 1e-9 rad (seen: 2.9e-9 after an e-stop reset)."""
         snap = self.state()
         sp = snap["setpoint"]
         return bool(sp and sp["at_target"] and np.abs(np.subtract(

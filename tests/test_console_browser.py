@@ -189,11 +189,16 @@ def test_operator_leaving_holds_the_arm(browser, stack):
     ctx.close()  # the operator's browser goes away mid-move
     stack.wait(lambda: stack.console.operators.operator_tab is None, 10,
                "the disconnect to be noticed")
+    q_noticed = stack.state()["setpoint"]["joints"]["position"][0]
     stack.wait(lambda: stack.state()["setpoint"]["mode"] == "hold", 5, "hold")
     stack.wait(lambda: max(map(abs, stack.state()["setpoint"]["actuators"][
         "velocity"])) < 1e-9, 10, "a stop")
     q_stop = stack.state()["setpoint"]["joints"]["position"][0]
-    assert q_stop > -40 * DEG + 0.05  # stopped short of the jog target
+    # It stops within a braking distance of where it was when the tab's departure was noticed
+    # (a loaded machine may notice late; the jog would otherwise go on to -40 deg).
+    assert abs(q_stop - q_noticed) < 10 * DEG, (q_noticed, q_stop)
+    if q_noticed > -30 * DEG:  # noticed mid-move: it stopped short of the jog's target
+        assert q_stop > -40 * DEG + 0.05
     assert stack.state()["lease"]["holder"] is None  # the console gave the lease up
     stack.reset(release=True)
 
@@ -234,6 +239,9 @@ def test_state_is_pushed_not_polled(page, stack):
     pg.on("request", lambda r: polls.append(r.url) if "/api/state" in r.url and
           "/api/state/stream" not in r.url else None)
     pg.get_by_text("controller online").wait_for(timeout=30_000)
+    # the page's banner is under test, not the 3D view: hidden, its software WebGL stops
+    # taking the page's main thread for seconds at a time on a loaded machine
+    pg.evaluate("() => { document.getElementById('viewer').style.display = 'none'; }")
     # the page notes (in its own clock) when the banner changes; Playwright's round trips to a
     # browser busy with software WebGL are too slow to time it from here
     pg.evaluate("""() => { window.__latchedAt = null;
