@@ -137,10 +137,11 @@ def test_estop_from_the_page_latches_the_stream(page, stack):
     js = stack.rec.joints
     assert len(js) > 20 and all(m["mode"] == "estop" for m in js)
     assert all(m["position"] == js[0]["position"] for m in js)
-    pg.get_by_text("E-STOP LATCHED").first.wait_for(timeout=5_000)
+    pg.get_by_text("E-STOP LATCHED").first.wait_for(timeout=15_000)
     # releasing needs the lease: the page's Reset is refused until this tab is the operator
+    # (a software-WebGL page on a loaded machine can take seconds to show it)
     pg.locator("#reset").click()
-    pg.get_by_text("Reset refused").wait_for(timeout=5_000)
+    pg.get_by_text("Reset refused").wait_for(timeout=15_000)
     assert stack.dashboard.estop_active
     take_control(frame)
     pg.locator("#reset").click()

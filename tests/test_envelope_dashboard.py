@@ -453,7 +453,13 @@ def test_scene_needs_the_lease_and_bad_geometry_is_422_naming_the_field(fresh):
     r = put_scene(stack, zones, ground_z=-0.2)
     assert r.status_code == 200 and r.json()["version"] >= 1
     assert stack.http.get("/api/scene").json() == {"ground_z": -0.2, "zones": zones}
-    events = stack.http.get("/api/events", params={"kind": "scene"}).json()["events"]
+    # the audit trail reaches the front over Zenoh, a moment after the PUT's answer
+    def scene_events() -> list[dict]:
+        return stack.http.get("/api/events", params={"kind": "scene"}).json()["events"]
+
+    stack.wait(lambda: bool(scene_events()) and scene_events()[0]["accepted"], 5,
+               "the accepted scene's event")
+    events = scene_events()
     assert events[0]["accepted"] and events[0]["detail"]["zones"] == ["truck"]
     assert any(not e["accepted"] and e["code"] == "no_lease" for e in events)
 

@@ -112,6 +112,7 @@ class Dashboard:
         self.stream = StreamClient(settings)
         self.stream.listeners.append(self._on_status)
         self.stream.down_listeners.append(self._on_stream_down)
+        self.stream.event_listeners.append(self.events.add)
         try:
             self.stream.start()
         except Exception:
@@ -203,7 +204,7 @@ class Dashboard:
             return {"robot": self.arm.id, "name": self.name, "controller_online": False,
                     "estop": {"active": False, "reason": "", "source": "", "since_ns": None},
                     "mode": "hold", "stream_alive": alive,
-                    "stream_down": None if alive else self.stream.down_reason,
+                    "stream_down": None if alive else self.stream.down,
                     "setpoint": None, "feedback": None, "target": None, "lease": None}
         lease = {k: v for k, v in st["lease"].items() if k != "digest"}
         target = dict(st["target"])
@@ -215,7 +216,7 @@ class Dashboard:
                 "lease": lease, "target": target,
                 "controller_online": bool(alive and st["controller_online"]),
                 "stream_alive": alive, "stream_down": None if alive else
-                self.stream.down_reason, "status_age_s": self.stream.status_age_s}
+                self.stream.down, "status_age_s": self.stream.status_age_s}
 
     # -- the audit trail ---------------------------------------------------------------------
     def _on_event(self, sample: zenoh.Sample) -> None:
@@ -227,6 +228,7 @@ class Dashboard:
     def _record(self, event: Event) -> None:
         """An event decided here, in the front (refused before reaching the stream)."""
         (log.warning if not event.accepted else log.info)("%s", event.log_line())
+        self.events.add(event.to_dict(self.arm.id))  # here at once; its Zenoh copy is dropped
         try:
             self._pub_events.put(event.encode(self.arm.id))
         except (zenoh.ZError, AttributeError) as exc:
@@ -268,7 +270,7 @@ class Dashboard:
         st = self.status
         if not self.stream_alive:
             return self.refuse(kind, source, Code.STREAM_DOWN,
-                               self.stream.down_reason if self.stream else "")
+                               (self.stream.down or "") if self.stream else "")
         ok = (st is not None and not st["standby"] and not st["estop"]["active"]
               and st["controller_online"] and lease and st["lease"]["digest"] == digest(lease)
               and (st["lease"]["expires_in_s"] or 0) > self.stream.status_age_s)

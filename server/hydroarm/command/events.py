@@ -58,12 +58,26 @@ class EventLog:
 
     def __init__(self, capacity: int = 1000):
         self._items: deque[dict] = deque(maxlen=capacity)
+        self._keys: set[tuple] = set()
         self._lock = threading.Lock()
         self.total = 0
 
+    @staticmethod
+    def _key(event: dict) -> tuple:
+        return (event.get("stamp_ns"), event.get("kind"), event.get("source"),
+                event.get("code"))
+
     def add(self, event: dict) -> None:
+        """Keep one event; one already kept is not kept twice (the stream's events reach the
+        front both in its answer to the command and over Zenoh)."""
+        key = self._key(event)
         with self._lock:
+            if key in self._keys:
+                return
+            if len(self._items) == self._items.maxlen:
+                self._keys.discard(self._key(self._items[-1]))
             self._items.appendleft(event)
+            self._keys.add(key)
             self.total += 1
 
     def recent(self, limit: int = 100, kind: str | None = None) -> list[dict]:

@@ -41,6 +41,9 @@ class StreamClient:
         self.status_count = 0
         self.listeners: list[Callable[[dict], None]] = []
         self.down_listeners: list[Callable[[str], None]] = []
+        #: told of the events a command recorded, with the command's answer (before the same
+        #: events arrive over Zenoh): the front's audit trail has them when the call returns
+        self.event_listeners: list[Callable[[dict], None]] = []
         self.down_reason: str | None = "not started"
         self.info: dict = {}
         self._proc = None
@@ -96,6 +99,18 @@ class StreamClient:
     @property
     def alive(self) -> bool:
         return self.down_reason is None and self._proc is not None and self._proc.is_alive()
+
+    @property
+    def down(self) -> str | None:
+        """Why the stream is not running, None while it is. Said at once: the reader thread
+        sets ``down_reason`` only after it has waited for the exit code."""
+        if self.alive:
+            return None
+        if self.down_reason is not None:
+            return self.down_reason
+        code = self._proc.exitcode if self._proc is not None else None
+        return (f"the stream process ended (exit code {code})" if code is not None
+                else "the stream process stopped answering")
 
     @property
     def pid(self) -> int | None:
@@ -155,6 +170,12 @@ class StreamClient:
             kind = msg[0]
             if kind == "reply":
                 if msg[3] is not None:
+                    for event in msg[3].pop("events", ()):
+                        for fn in list(self.event_listeners):
+                            try:
+                                fn(event)
+                            except Exception:  # a listener must never stop the reader
+                                log.exception("event listener failed")
                     self._new_status(msg[3])
                 with self._lock:
                     fut = self._pending.pop(msg[1], None)

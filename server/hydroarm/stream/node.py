@@ -349,6 +349,7 @@ class StreamNode:
         now = time.monotonic()
         c = self.commander
         with self.lock:
+            recorded = len(c.pending_events)
             if op == "take":
                 out = c.take(kw["holder"], kw["source"], now, bool(kw.get("force")))
             elif op == "renew":
@@ -387,6 +388,9 @@ class StreamNode:
             status = self._reply_status(now)
             if op == "scene":  # what GET /api/state says right after PUT /api/scene
                 status["clearance"] = c.envelope_status()
+            if len(c.pending_events) > recorded:  # GET /api/events right after shows them
+                status["events"] = [e.to_dict(self.arm.id)
+                                    for e in c.pending_events[recorded:]]
         return out, status
 
     def _reply_status(self, now: float) -> dict:
