@@ -147,6 +147,10 @@ class StreamClient:
         return time.monotonic() - self._status_t if self._status is not None else float("inf")
 
     def _new_status(self, status: dict) -> None:
+        made = status.get("status_seq")
+        if made is not None and self._status is not None and \
+                made < self._status.get("status_seq", 0):
+            return  # made before a command's answer already applied: older news
         if status.get("partial"):  # a command's answer: what it changed, over the last full one
             if self._status is None:
                 return

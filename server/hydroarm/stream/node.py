@@ -109,6 +109,9 @@ class StreamNode:
                                    controller_timeout_s=settings.controller_timeout_s,
                                    name=settings.name, rate_timeout_s=settings.rate_timeout_s,
                                    safety=self._safety(settings))
+        #: counts the statuses made (full or a command's light one), under the lock: the front
+        #: drops a full status made before a command's answer that it has already applied
+        self._status_made = 0
         self.stats = {"ticks": 0, "late_ticks": 0, "skipped_ticks": 0, "max_late_s": 0.0,
                       "clamps": 0, "started_ns": time.time_ns(), "rate_messages": 0,
                       "rate_malformed": 0, "rate_refused": 0}
@@ -399,7 +402,9 @@ class StreamNode:
         can be; the front merges it into the last full status."""
         c, target = self.commander, self.tracker.target
         info = c.lease.info(now)
-        return {"partial": True, "mode": c.mode, "standby": c.standby,
+        self._status_made += 1
+        return {"partial": True, "status_seq": self._status_made, "mode": c.mode,
+                "standby": c.standby,
                 "controller_online": c.controller.online, "estop": c.estop_latch.to_dict(),
                 "lease": {**info.to_dict(), "digest": info.digest},
                 "target": {"joints": target.tolist(), "version": self.tracker.version,
@@ -434,7 +439,9 @@ class StreamNode:
         rate = len(window) / sum(window) if len(window) > 2 and sum(window) > 0 else 0.0
         info = c.lease.info(now)
         target = self.tracker.target
+        self._status_made += 1
         return {
+            "status_seq": self._status_made,
             "robot": arm.id, "name": self.name, "epoch": c.epoch,
             "controller_online": c.controller.online,
             "estop": c.estop_latch.to_dict(), "mode": c.mode, "standby": c.standby,
