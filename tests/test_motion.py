@@ -43,6 +43,20 @@ def test_reaches_random_targets_inside_limits(arm, rate):
         assert sps[-1].mode == TRACK
 
 
+def test_tiny_moves_on_several_axes_arrive_exactly(hrm7):
+    """A few 1e-9 off home on two axes (what an e-stop reset leaves): the synchronised ruckig
+    profile alone finishes ~1e-9 short and stays there, never at target (seen in CI: the
+    arm never came home); the generator lands it on the target."""
+    start = hrm7.home.copy()
+    start[[0, 6]] += 2.223009954680679e-09
+    gen = MotionGenerator(hrm7, 100.0, start)
+    gen.set_target(hrm7.home)
+    sps = run(gen, 50)
+    assert sps[-1].at_target and sps[-1].mode == TRACK
+    assert np.array_equal(sps[-1].actuators, hrm7.actuators(hrm7.home))
+    check_setpoints(hrm7, gen, sps)
+
+
 def test_targets_past_the_margins_are_clamped(arm):
     gen = MotionGenerator(arm, 200.0, arm.home)
     q = arm.home.copy()

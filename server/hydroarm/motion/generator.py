@@ -40,6 +40,10 @@ VELOCITY_HEADROOM = 0.97
 #: which ruckig fails at a scaled limit.) Small: above it the arm creeps on toward a target
 #: that is close to a margin, it does not stall short of it.
 STOP_SCALE = 1e-3
+#: How close (m or rad) a finished ruckig profile may end from its target and still be
+#: snapped onto it: synchronised profiles of tiny moves on several axes end up to ~1e-9 off
+#: (measured: 1.07e-9 rad, two axes 2.2e-9 from home) and ruckig then stays there, Finished.
+ARRIVAL_SNAP = 1e-8
 
 
 @dataclass(frozen=True)
@@ -257,6 +261,10 @@ class MotionGenerator:
                     x = np.clip(x, self.lo, self.hi)
                     xd[over] = 0.0
                     xdd[over] = 0.0
+                if res == Result.Finished and self.mode == TRACK and not self._guard_stop \
+                        and np.all(np.abs(x - self._target) < ARRIVAL_SNAP) \
+                        and np.all(np.abs(xd) < ARRIVAL_SNAP):
+                    x, xd, xdd = self._target.copy(), np.zeros(self.n), np.zeros(self.n)
                 self._x, self._xd, self._xdd = x, xd, xdd
                 self._inp.current_position = x.tolist()
                 self._inp.current_velocity = xd.tolist()
